@@ -36,8 +36,16 @@ the rigid body reproduces eq (13)'s phi row; it is internal to the plant.)
     t_z = c       * ( f1 + f2 - f3 - f4)      yaw (the CCW rotors' reaction turns the body CW)
 
 Commands map to rotor thrusts by the inverse of this matrix; rotor speeds are algebraic in the
-commands (no motor lag, no rotor-acceleration reaction), negative rotor thrusts are clipped at
-zero only for computing speeds.
+commands (no rotor-acceleration reaction), negative rotor thrusts are clipped at zero only for
+computing speeds.
+
+Motor lag
+---------
+``motor_tau_s`` > 0 makes the applied thrust and torques follow the (clamped) commands through a
+first-order lag of that time constant, ``y += (u - y) (1 - exp(-dt / tau))`` per step (the exact
+discretisation for a command held over the step). The mixer is linear, so this equals a
+first-order lag on each rotor's thrust while no rotor clips. 0 (the default) applies the
+commands at once, as before.
 
 Eq (13)'s theta row as printed carries ``-I_r/J_y phi_dot Omega_r``, the same sign as the phi row;
 a rigid body (a gyroscopic torque is a rotation, it does no work) needs the opposite sign there
@@ -112,6 +120,7 @@ class PlantParams:
     max_thrust_n: float = 56.35
     max_torque_nm: float = 1.0
     thrust_model_factor: float = 0.0  # PX4 THR_MDL_FAC; 0 = linear
+    motor_tau_s: float = 0.0  # first-order motor (rotor thrust) time constant, s; 0 = no lag
     arm_length_m: float = 0.225
     drag_to_thrust_m: float = 0.016
     rotor_speed_max_rad_s: float = 1000.0
@@ -147,6 +156,8 @@ class PlantParams:
             raise ValueError(f"plant.rotor_inertia_kg_m2 = {self.rotor_inertia_kg_m2!r}: must be >= 0")
         if not (0.0 <= self.thrust_model_factor <= 1.0):
             raise ValueError(f"plant.thrust_model_factor = {self.thrust_model_factor!r}: allowed range [0, 1]")
+        if not (math.isfinite(self.motor_tau_s) and 0.0 <= self.motor_tau_s <= 1.0):
+            raise ValueError(f"plant.motor_tau_s = {self.motor_tau_s!r}: allowed range [0, 1] s")
         if self.eq13_theta_rotor_sign not in (-1.0, 1.0):
             raise ValueError(f"plant.eq13_theta_rotor_sign = {self.eq13_theta_rotor_sign!r}: allowed values -1 (printed), +1")
         if not math.isfinite(self.ground_z_m):
@@ -272,6 +283,8 @@ class Plant:
         self.last_thrust_n = 0.0
         self.last_torque_flu_nm = np.zeros(3)
         self.last_touchdown_speed_m_s = 0.0
+        self._lagged = (0.0, 0.0, 0.0, 0.0)  # applied (thrust, torques) under motor lag
+        self._lag_dt, self._lag_a = None, 1.0
         p = [float(v) for v in p_enu_m]
         p[2] = max(p[2], self.params.ground_z_m)
         self._x = self._from_pose(p, [0.0, 0.0, 0.0], quat_from_euler(0.0, 0.0, yaw_enu_rad), [0.0, 0.0, 0.0])
@@ -335,6 +348,13 @@ class Plant:
         th = min(P.max_thrust_n, max(0.0, th))
         lim = P.max_torque_nm
         tq = [min(lim, max(-lim, v)) for v in tq]
+        if P.motor_tau_s > 0.0:  # first-order motor lag (module docstring)
+            if dt != self._lag_dt:
+                self._lag_dt, self._lag_a = dt, 1.0 - math.exp(-dt / P.motor_tau_s)
+            a, y = self._lag_a, self._lagged
+            th = y[0] + a * (th - y[0])
+            tq = [y[1] + a * (tq[0] - y[1]), y[2] + a * (tq[1] - y[2]), y[3] + a * (tq[2] - y[3])]
+            self._lagged = (th, *tq)
         self.last_thrust_n = th
         self.last_torque_flu_nm = np.array(tq)
 

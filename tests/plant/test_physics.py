@@ -47,6 +47,30 @@ def test_thrust_curve_quadratic_inverse():
         PlantParams(thrust_model_factor=1.5)
 
 
+@pytest.mark.parametrize("model", ["rigid", "eq13"])
+def test_motor_lag_is_a_first_order_step_response(model):
+    tau = 0.05
+    params = PlantParams(motor_tau_s=tau, **NO_DRAG)
+    plant = make_plant(model, params, p_enu_m=(0.0, 0.0, 100.0))
+    plant.set_state((0, 0, 100.0), (0, 0, 0), quat_from_euler(0, 0, 0), (0, 0, 0))
+    cmd = 2.0 * params.hover_thrust_n
+    applied = []
+    for _ in range(round(3 * tau / plant.dt_s)):
+        plant.step(cmd, (0.0, 0.0, 0.2))
+        applied.append((plant.last_thrust_n, plant.last_torque_flu_nm[2]))
+    k = round(tau / plant.dt_s) - 1  # after tau: 1 - 1/e of the step
+    assert applied[k][0] == pytest.approx(cmd * (1 - math.exp(-1)), rel=1e-9)
+    assert applied[k][1] == pytest.approx(0.2 * (1 - math.exp(-1)), rel=1e-9)
+    assert applied[-1][0] == pytest.approx(cmd * (1 - math.exp(-3)), rel=1e-9)
+    # the vertical speed integrates the lagged thrust, not the command
+    lagged = make_plant(model, PlantParams(**NO_DRAG), p_enu_m=(0.0, 0.0, 100.0))
+    for th, _ in applied:
+        lagged.step(th, (0.0, 0.0, 0.0))
+    assert plant.state.v_enu_m_s[2] == pytest.approx(lagged.state.v_enu_m_s[2], rel=1e-6)
+    with pytest.raises(ValueError, match="motor_tau_s"):
+        PlantParams(motor_tau_s=-0.01)
+
+
 def test_torque_free_spin_non_principal_axis_conserves_energy_and_momentum():
     params = PlantParams(inertia_kg_m2=(0.01676, 0.02, 0.02314), **NO_DRAG)  # asymmetric: real tumbling
     plant = RigidBodyPlant(params, p_enu_m=(0, 0, 1000.0))

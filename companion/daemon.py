@@ -44,14 +44,13 @@ from companion.frames import ned_to_enu, q_ned_frd_from_q_enu_flu
 from companion.link import Link
 from companion.loop import CommandSlot, FixedRateScheduler, control_step
 from companion.recorder import Recorder
+from companion.vo_intake import VoIntake, yaw_enu_of_q_ned_frd
 from companion.vo_sources import (
-    VIO_COMPID,
     CameraMount,
     GateLimits,
     UdpVoSource,
     VoGate,
     VoPose,
-    pose_from_odometry,
     replay_source,
 )
 
@@ -139,6 +138,9 @@ class Daemon:
         self.vo_times: deque = deque(maxlen=400)
         self.vo_rejects = 0
         self.vo_stale_since_ns: int | None = None
+        self.vo = VoIntake(cfg.vo, cfg.link.target_sysid)  # sender, clock mapping, yaw alignment
+        self.vo_stale_samples = 0  # samples whose mapped capture time was older than vo_stale_s
+        self.vo_last_forwarded: VoPose | None = None
         self.ready_sent = False
         self.stop_event = asyncio.Event()
         self.watchdog_every = 0
@@ -167,11 +169,18 @@ class Daemon:
     def on_pose(self, pose: VoPose) -> None:
         # a capture time ahead of our clock would read as age 0 until the clock caught up (the stale
         # failsafe blind) and, once accepted, make the gate reject every later, true pose
-        if pose.capture_time_us > self.clock_ns() // 1000 + int(self.cfg.failsafe.vo_stale_s * 1e6):
+        now_us = self.clock_ns() // 1000
+        age_s = (now_us - pose.capture_time_us) * 1e-6
+        if pose.capture_time_us > now_us + int(self.cfg.failsafe.vo_stale_s * 1e6):
             accepted, reason = False, "capture time in the future"
+        elif age_s > self.cfg.failsafe.vo_stale_s:  # judged by the (mapped) capture time, not the arrival
+            self.vo_stale_samples += 1
+            accepted, reason = False, f"stale: captured {age_s:.3f} s ago (> vo_stale_s {self.cfg.failsafe.vo_stale_s:g})"
         else:
             accepted, reason = self.gate.check(pose)
-        self.recorder.offer("/vo", pose.record(accepted, reason))
+        rec = pose.record(accepted, reason)
+        rec["clock"] = self.vo.clock.stats(now_us)
+        self.recorder.offer("/vo", rec)
         if not accepted:
             self.vo_rejects += 1
             return
@@ -179,8 +188,28 @@ class Daemon:
         if reason == "reset":
             self.event("vo_reset", f"reset_counter {pose.reset_counter}: estimate re-based, reset forwarded")
         self.estimate.update(pose, reason == "reset")
+        self.vo_last_forwarded = pose
         if self.link is not None:
-            self.link.forward_odometry(pose, force=reason == "reset")
+            self.link.forward_odometry(pose, pose.pose_var_m2, force=reason == "reset")
+
+    def on_datagram(self, pose: VoPose) -> None:
+        """A camera datagram's pose: its capture time mapped (``vo.udp.clock``), heading aligned if configured."""
+        pose, ev = self.vo.datagram(pose, self.clock_ns() // 1000)
+        if ev:
+            self.event("vo_clock", f"camera: {ev}")
+        self._aligned_pose(pose)
+
+    def _aligned_pose(self, pose: VoPose) -> None:
+        q = self.link.vehicle.q_ned_frd if self.link is not None else (math.nan,) * 4
+        fresh = self.link is not None and self.link.now_s() - self.link.vehicle.attitude_t_s < 1.0
+        aligned, text = self.vo.align(pose, yaw_enu_of_q_ned_frd(q) if fresh else math.nan)
+        if aligned is None:
+            self.vo_rejects += 1
+            self.recorder.offer("/vo", pose.record(False, text))
+            return
+        if text:
+            self.event("vo_yaw_aligned", text)
+        self.on_pose(aligned)
 
     def on_vo_error(self, text: str) -> None:
         self.vo_rejects += 1
@@ -196,9 +225,18 @@ class Daemon:
     # ------------------------------------------------------------------ MAVLink in
     def on_message(self, msg) -> None:
         t = msg.get_type()
-        if t == "ODOMETRY" and msg.get_srcComponent() == VIO_COMPID and self.cfg.vo.source == "mavlink":
-            self.on_pose(pose_from_odometry(msg, self.mount))
-            return
+        if t == "ODOMETRY" and self.cfg.vo.source == "mavlink":
+            if self.vo.is_vio(msg):
+                pose, ev = self.vo.odometry(msg, self.mount, self.clock_ns() // 1000)
+                if ev:
+                    self.event("vo_clock", f"VIO {self.vo.sysid}/{self.vo.compid}: {ev}")
+                self._aligned_pose(pose)
+                return
+            if self.vo.foreign_odometry(msg):  # counted, ignored; one event per sender
+                self.event("vo_foreign", f"ODOMETRY from {msg.get_srcSystem()}/{msg.get_srcComponent()} ignored "
+                                         f"(VO sender is {self.vo.sysid}/{self.vo.compid}: vo.mavlink.sysid/compid)")
+        if t == "TIMESYNC" and self.cfg.vo.source == "mavlink" and self.vo.is_vio(msg):
+            self.vo.timesync_answer(msg, self.clock_ns() // 1000)
         if t == "POSITION_TARGET_LOCAL_NED":
             self.px4_setpoint = (self.clock_ns(), ned_to_enu(np.array([msg.x, msg.y, msg.z], float)))
         if t in TELEMETRY_TYPES:
@@ -224,7 +262,7 @@ class Daemon:
         vo_yaw = pf.yaw_ned_of(q_ned_frd_from_q_enu_flu(pose.q_enu_flu)) if pose is not None else math.nan
         lq = self.link.link_quality()
         return pf.PreflightInputs(dict(self.link.params), lq["rx_hz"], lq["loss_pct"], self.vo_rate_hz(), vo_yaw,
-                                  pf.yaw_ned_of(q))
+                                  pf.yaw_ned_of(q), vo_clock=self.vo.stats(self.clock_ns() // 1000))
 
     async def run_preflight(self) -> list[pf.Check]:
         missing = [n for n in self.cfg.preflight.params if n not in self.link.params]
@@ -245,6 +283,16 @@ class Daemon:
         est = self.estimate.state(self.clock_ns() // 1000)
         if not est.valid or est.age_s > self.cfg.failsafe.vo_stale_s:
             return {"ok": False, "error": f"no fresh VO (age {est.age_s:.2f} s)"}
+        if not self.link.vehicle.armed:  # on the ground: take PX4's heading again (LOCAL_FRD sources)
+            text = self.vo.realign(self.vo_last_forwarded, yaw_enu_of_q_ned_frd(self.link.vehicle.q_ned_frd))
+            if text:
+                self.event("vo_yaw_aligned", text)
+                resets = self.estimate.resets
+                for _ in range(20):  # the next pose comes re-based (a VO reset); hold from there
+                    await asyncio.sleep(0.05)
+                    if self.estimate.resets != resets:
+                        break
+                est = self.estimate.state(self.clock_ns() // 1000)
         checks = await self.run_preflight()
         failed = [c.name for c in checks if not c.ok]
         if failed and not (self.cfg.preflight.override or req.get("override_preflight") is True):
@@ -341,6 +389,8 @@ class Daemon:
             "vo_rate_hz": self.vo_rate_hz(),
             "vo_resets": est.resets,
             "vo_rejected": self.vo_rejects,
+            "vo_stale_samples": self.vo_stale_samples,
+            "vo_clock": self.vo.stats(self.clock_ns() // 1000),
             "step_errors": self.step_errors,
             "vehicle_link_ok": self.vehicle_link_ok(),
             "p_enu_m": est.p_enu_m.tolist(),
@@ -665,14 +715,16 @@ class Daemon:
         await self.link.start()
         self._closers.append(self.link.close)
         if cfg.vo.source == "udp":
-            src = await UdpVoSource.open(cfg.vo.udp_host, cfg.vo.udp_port, self.mount, self.on_pose, self.on_vo_error)
+            src = await UdpVoSource.open(cfg.vo.udp_host, cfg.vo.udp_port, self.mount, self.on_datagram, self.on_vo_error)
             self._closers.append(src.close)
         elif cfg.vo.source == "mavlink" and cfg.vo.mavlink_url is not None:
-            vio = Link(cfg.vo.mavlink_url, sysid=cfg.link.sysid, compid=cfg.link.compid, target_sysid=cfg.link.sysid,
-                       target_compid=VIO_COMPID, clock_ns=self.clock_ns)
+            vio = Link(cfg.vo.mavlink_url, sysid=cfg.link.sysid, compid=cfg.link.compid, target_sysid=self.vo.sysid,
+                       target_compid=self.vo.compid, clock_ns=self.clock_ns)
             vio.on_message.append(self.on_message)
             await vio.start()
             self._closers.append(vio.close)
+        if cfg.vo.source == "mavlink" and cfg.vo.timesync_hz > 0:
+            asyncio.create_task(self._vio_timesync(vio if cfg.vo.mavlink_url is not None else self.link))
         elif cfg.vo.source == "replay":
             asyncio.create_task(replay_source(cfg.vo.replay_path, self.on_pose, lambda: self.clock_ns() // 1000))
         servers = []
@@ -696,6 +748,18 @@ class Daemon:
         if cfg.watchdog and wd_usec > 0:
             self.watchdog_every = max(1, int(wd_usec * 1e-6 * cfg.rate_hz / 2))
         asyncio.create_task(self._wait_first_heartbeat())
+
+    async def _vio_timesync(self, link: Link) -> None:
+        """TIMESYNC requests (tc1 = 0, ts1 = our clock) at ``vo.mavlink.timesync_hz`` on the VIO's link, as
+        PX4 sends them to a companion; answers from the VIO component feed its `VoClock`."""
+        period = 1.0 / self.cfg.vo.timesync_hz
+        while True:
+            try:
+                link.conn.mav.timesync_send(0, self.clock_ns())
+                link.stats.tx_msgs += 1
+            except OSError:
+                pass
+            await asyncio.sleep(period)
 
     @property
     def tcp_port(self) -> int | None:

@@ -63,6 +63,12 @@ class VoConfig:
     mount_t_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     max_jump_m: float = 0.3
     max_speed_m_s: float = 10.0
+    # VO from real sources (issue 10): which clock the camera stamps, who sends ODOMETRY, yaw alignment
+    udp_clock: str = "monotonic"  # monotonic (this machine's CLOCK_MONOTONIC) | sender (its own: mapped)
+    mavlink_sysid: int | None = None  # None = the vehicle's (link.target_sysid)
+    mavlink_compid: int = 197  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+    timesync_hz: float = 10.0  # TIMESYNC requests to the VIO component (0 = one-way mapping only)
+    yaw_align: str = "auto"  # auto (LOCAL_FRD ODOMETRY) | always | never: align the VO heading to PX4's
 
 
 @dataclass(frozen=True)
@@ -202,9 +208,9 @@ def parse_daemon_config(raw: Any, path: pathlib.Path) -> DaemonConfig:
         ),
     )
 
-    s = _section(d, "vo", ("source", "udp", "mavlink", "replay", "mount", "gate"))
-    udp = require_mapping("vo.udp", s.get("udp", {}) or {}, ("host", "port"))
-    mavl = require_mapping("vo.mavlink", s.get("mavlink", {}) or {}, ("url",))
+    s = _section(d, "vo", ("source", "udp", "mavlink", "replay", "mount", "gate", "yaw_align"))
+    udp = require_mapping("vo.udp", s.get("udp", {}) or {}, ("host", "port", "clock"))
+    mavl = require_mapping("vo.mavlink", s.get("mavlink", {}) or {}, ("url", "sysid", "compid", "timesync_hz"))
     rep = require_mapping("vo.replay", s.get("replay", {}) or {}, ("path",))
     mount = require_mapping("vo.mount", s.get("mount", {}) or {}, ("rpy_deg", "t_m"))
     gate = require_mapping("vo.gate", s.get("gate", {}) or {}, ("max_jump_m", "max_speed_m_s"))
@@ -225,6 +231,11 @@ def parse_daemon_config(raw: Any, path: pathlib.Path) -> DaemonConfig:
                                  check=lambda k, x: require_range(k, x, -1, 1)),
         max_jump_m=require_range("vo.gate.max_jump_m", gate.get("max_jump_m", 0.3), 0.01, 10, lo_open=False),
         max_speed_m_s=require_range("vo.gate.max_speed_m_s", gate.get("max_speed_m_s", 10.0), 0.1, 50),
+        udp_clock=require_choice("vo.udp.clock", udp.get("clock", "monotonic"), ("monotonic", "sender")),
+        mavlink_sysid=None if mavl.get("sysid") is None else require_int("vo.mavlink.sysid", mavl["sysid"], 1, 255),
+        mavlink_compid=require_int("vo.mavlink.compid", mavl.get("compid", 197), 1, 255),
+        timesync_hz=require_range("vo.mavlink.timesync_hz", mavl.get("timesync_hz", 10.0), 0.0, 50.0),
+        yaw_align=require_choice("vo.yaw_align", s.get("yaw_align", "auto"), ("auto", "always", "never")),
     )
 
     s = _section(d, "loop", ("rate_hz", "spin_s"))

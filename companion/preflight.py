@@ -32,6 +32,7 @@ class PreflightInputs:
     vo_rate_hz: float
     vo_yaw_ned_rad: float  # VO heading converted to NED (NaN if no VO)
     px4_yaw_ned_rad: float  # PX4 ATTITUDE_QUATERNION heading (NaN if none)
+    vo_clock: Mapping | None = None  # companion.vo_intake.VoIntake.stats (None: not checked)
 
 
 def _rule_text(rule: tuple) -> str:
@@ -71,6 +72,8 @@ def evaluate(inputs: PreflightInputs, cfg) -> list[Check]:
                         f"<= {cfg.max_link_loss_pct:g} %"))
     checks.append(Check("VO rate", inputs.vo_rate_hz >= cfg.min_vo_rate_hz, f"{inputs.vo_rate_hz:.0f} Hz",
                         f">= {cfg.min_vo_rate_hz:g} Hz"))
+    if inputs.vo_clock is not None:
+        checks.append(_vo_clock_check(inputs.vo_clock))
     if math.isfinite(inputs.vo_yaw_ned_rad) and math.isfinite(inputs.px4_yaw_ned_rad):
         d = math.degrees(abs(float(wrap_pi(inputs.vo_yaw_ned_rad - inputs.px4_yaw_ned_rad))))
         checks.append(Check("VO/PX4 yaw", d <= cfg.yaw_tolerance_deg, f"{d:.1f} deg apart",
@@ -79,6 +82,17 @@ def evaluate(inputs: PreflightInputs, cfg) -> list[Check]:
         checks.append(Check("VO/PX4 yaw", False, "no VO" if not math.isfinite(inputs.vo_yaw_ned_rad) else "no PX4 attitude",
                             f"<= {cfg.yaw_tolerance_deg:g} deg"))
     return checks
+
+
+def _vo_clock_check(c: Mapping) -> Check:
+    """The VO sender's clock mapping (companion.vo_clock) has converged: offset, drift, latency shown."""
+    def num(k, fmt):
+        v = c.get(k)
+        return "?" if v is None else format(v, fmt)
+
+    value = (f"{c.get('method')}: offset {num('offset_s', '.6f')} s, drift {num('drift_ppm', '.1f')} ppm, "
+             f"latency {num('latency_ms', '.2f')} ms")
+    return Check("VO clock", bool(c.get("converged")), value, "mapping converged (TIMESYNC or one-way)")
 
 
 def yaw_ned_of(q_ned_frd) -> float:

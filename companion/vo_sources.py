@@ -14,10 +14,14 @@ on the vehicle is ``R_body_cam`` (camera axes in body FLU axes) and the lever ar
 ``t_body_cam_m`` (camera origin in body FLU, metres): the body attitude is
 ``R_vio_body = R_vio_cam @ R_body_cam.T`` and the body origin ``p_cam - R_vio_body @ t``.
 
-MAVLink ODOMETRY from a VIO component (compid 197) is read as PX4 reads it
-(``mavlink_receiver.cpp::handle_message_odometry``): pose of the camera FRD body in a local NED
-(or FRD) frame, velocity in the body frame when ``child_frame_id`` is MAV_FRAME_BODY_FRD, else in
-the local frame; converted to ENU/FLU, then the same mounting is applied.
+MAVLink ODOMETRY from a VIO component (by default the vehicle's sysid, compid 197; configurable)
+is read as PX4 reads it (``mavlink_receiver.cpp::handle_message_odometry``): pose of the camera
+FRD body in MAV_FRAME_LOCAL_NED (north-referenced) or MAV_FRAME_LOCAL_FRD (a VIO world with an
+arbitrary heading, which the daemon aligns to PX4's heading, see ``rotate_pose_yaw``), velocity
+in the body frame when ``child_frame_id`` is MAV_FRAME_BODY_FRD, else in the local frame;
+position variance from the pose covariance diagonal; converted to ENU/FLU, then the same
+mounting is applied. Capture times come mapped onto the companion's clock
+(``companion.vo_clock``): every sender stamps on its own clock.
 
 `VoGate` rejects NaN/inf and a jump without a reset; a reset_counter change is accepted and
 flagged (the estimate re-bases, see ``companion.estimate``).
@@ -28,7 +32,7 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Iterator
 
 import numpy as np
@@ -85,6 +89,9 @@ class VoPose:
     reset_counter: int
     quality: int
     source: str
+    stamp_us: int = -1  # the sender's own stamp (its clock), before mapping; -1 = not kept
+    frame: str = "vio"  # "vio" (datagram world), "ned" (LOCAL_NED) or "frd" (LOCAL_FRD: arbitrary heading)
+    pose_var_m2: float = math.nan  # position variance (m^2) from the sender, NaN if unknown
 
     def is_finite(self) -> bool:
         return bool(
@@ -99,6 +106,9 @@ class VoPose:
         return {
             "seq": self.seq,
             "capture_time_us": self.capture_time_us,
+            "stamp_us": self.stamp_us,
+            "frame": self.frame,
+            "pose_var_m2": self.pose_var_m2 if math.isfinite(self.pose_var_m2) else None,
             "source": self.source,
             "reset_counter": self.reset_counter,
             "quality": self.quality,
@@ -143,6 +153,9 @@ def pose_from_datagram(sample: vo.VoSample, mount: CameraMount) -> VoPose:
         reset_counter=sample.reset_counter,
         quality=sample.quality,
         source="udp",
+        stamp_us=sample.capture_time_us,
+        frame="vio",
+        pose_var_m2=float(sample.pose_var_m2),
     )
 
 
@@ -158,17 +171,50 @@ def _quality_from_mavlink(q: int) -> int:
     return 0 if q < 0 else -1 if q == 0 else q
 
 
-def pose_from_odometry(msg, mount: CameraMount, time_offset_us: int = 0) -> VoPose:
+#: ODOMETRY.frame_id values read (PX4 handle_message_odometry also maps LOCAL_ENU/FLU; no VIO sends them).
+POSE_FRAMES = {MAV_FRAME_LOCAL_NED: "ned", MAV_FRAME_LOCAL_FRD: "frd"}
+#: child_frame_id values with a velocity this reads: body FRD, or the pose's local frame.
+VELOCITY_FRAMES = (MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD)
+
+
+def odometry_pose_var_m2(msg) -> float:
+    """Position variance (m^2) from ODOMETRY.pose_covariance (x, y, z diagonal: entries 0, 6, 11, as PX4
+    reads them); NaN when the first entry is NaN (MAVLink: unknown)."""
+    cov = list(getattr(msg, "pose_covariance", []) or [])
+    if len(cov) < 12 or not all(math.isfinite(float(cov[i])) for i in (0, 6, 11)):
+        return math.nan
+    v = max(float(cov[0]), float(cov[6]), float(cov[11]))
+    return v if v >= 0 else math.nan
+
+
+def odometry_problem(msg) -> str:
+    """Why an ODOMETRY cannot be used ("" if it can): frames outside what this reads."""
+    if msg.frame_id not in POSE_FRAMES:
+        return f"ODOMETRY frame_id {msg.frame_id} not supported (MAV_FRAME_LOCAL_NED 1 or MAV_FRAME_LOCAL_FRD 20)"
+    if msg.child_frame_id not in VELOCITY_FRAMES:
+        return (f"ODOMETRY child_frame_id {msg.child_frame_id} not supported (MAV_FRAME_BODY_FRD 12, "
+                "or the local frame 1/20)")
+    return ""
+
+
+def pose_from_odometry(msg, mount: CameraMount, capture_time_us: int | None = None) -> VoPose:
     """Convert a pymavlink ODOMETRY message (camera FRD in local NED/FRD) to the vehicle body in ENU.
 
-    ``time_offset_us`` maps the sender's ``time_usec`` onto the companion's monotonic clock.
+    ``capture_time_us``: the sender's ``time_usec`` already mapped onto the companion's monotonic
+    clock (``companion.vo_clock``); None keeps ``time_usec`` as it is (a sender on our clock).
+    Pose in MAV_FRAME_LOCAL_NED or LOCAL_FRD (FRD: same axes convention, heading arbitrary; the
+    caller aligns its yaw, ``frame`` says which); velocity in MAV_FRAME_BODY_FRD (``child_frame_id``
+    12) or in the local frame (1 or 20), as PX4's ``handle_message_odometry`` reads them. An
+    unsupported frame gives a NaN pose (rejected by the gate, counted).
     """
     p_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
     q_ned_frd = np.array(msg.q, dtype=float)
     v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
     omega_frd = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
     finite = np.all(np.isfinite(p_ned)) and np.all(np.isfinite(q_ned_frd)) and np.all(np.isfinite(v))
-    if finite and np.linalg.norm(q_ned_frd) > 0.5:
+    if not np.all(np.isfinite(omega_frd)):
+        omega_frd = np.zeros(3)  # PX4: angular speed optional
+    if finite and np.linalg.norm(q_ned_frd) > 0.5 and not odometry_problem(msg):
         q_enu_cam = q_enu_flu_from_q_ned_frd(quat_normalize(q_ned_frd))
         R_enu_cam = quat_to_rot(q_enu_cam)
         if msg.child_frame_id == MAV_FRAME_BODY_FRD:
@@ -181,9 +227,10 @@ def pose_from_odometry(msg, mount: CameraMount, time_offset_us: int = 0) -> VoPo
     else:
         nan3 = np.full(3, np.nan)
         p_enu, v_enu, w, q = nan3, nan3, nan3, np.full(4, np.nan)
+    stamp = int(msg.time_usec)
     return VoPose(
         seq=0,
-        capture_time_us=int(msg.time_usec) + int(time_offset_us),
+        capture_time_us=stamp if capture_time_us is None else int(capture_time_us),
         p_enu_m=p_enu,
         q_enu_flu=q,
         v_enu_m_s=v_enu,
@@ -191,7 +238,18 @@ def pose_from_odometry(msg, mount: CameraMount, time_offset_us: int = 0) -> VoPo
         reset_counter=int(getattr(msg, "reset_counter", 0)),
         quality=_quality_from_mavlink(int(getattr(msg, "quality", 100))),
         source="mavlink",
+        stamp_us=stamp,
+        frame=POSE_FRAMES.get(msg.frame_id, str(msg.frame_id)),
+        pose_var_m2=odometry_pose_var_m2(msg),
     )
+
+
+def rotate_pose_yaw(pose: VoPose, yaw_rad: float) -> VoPose:
+    """The same pose in a world rotated by ``yaw_rad`` about z (ENU, CCW): position, attitude, velocity."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    q = rot_to_quat(R @ quat_to_rot(pose.q_enu_flu)) if pose.is_finite() else pose.q_enu_flu
+    return replace(pose, p_enu_m=R @ pose.p_enu_m, q_enu_flu=q, v_enu_m_s=R @ pose.v_enu_m_s)
 
 
 @dataclass(frozen=True)
@@ -286,6 +344,7 @@ def replay_poses(path: str) -> Iterator[VoPose]:
             reset_counter=int(m["reset_counter"]),
             quality=int(m["quality"]),
             source="replay",
+            frame=str(m.get("frame", "vio")),
         )
 
 

@@ -42,6 +42,9 @@ def run(speed: float, duration_s: float, vision: bool, extra: list[str]) -> dict
         if conn.wait_heartbeat(timeout=15) is None:
             raise RuntimeError("no HEARTBEAT from sitl-mock")
         from companion import vo
+        from companion.vo_clock import VoClock
+
+        vo_clock = VoClock("sender")
 
         lpos, armed, next_try = None, False, 0.0
         t_end = time.monotonic() + duration_s / speed
@@ -61,7 +64,8 @@ def run(speed: float, duration_s: float, vision: bool, extra: list[str]) -> dict
                     break
                 if vision:
                     p, q = s.p_vio_m, s.q_vio_cam
-                    conn.mav.odometry_send(s.capture_time_us, 1, 12, p[0], -p[1], -p[2], [q[0], q[1], -q[2], -q[3]],
+                    t_cap_us, _ = vo_clock.map(s.capture_time_us, time.monotonic_ns() // 1000)  # camera's clock -> ours
+                    conn.mav.odometry_send(t_cap_us, 1, 12, p[0], -p[1], -p[2], [q[0], q[1], -q[2], -q[3]],
                                            *[math.nan] * 6, [math.nan] + [0.0] * 20, [math.nan] + [0.0] * 20,
                                            s.reset_counter, m.MAV_ESTIMATOR_TYPE_VIO, s.quality)
             now = time.monotonic()

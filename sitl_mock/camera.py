@@ -9,10 +9,14 @@ the daemon applies the inverse from its own configuration. Samples get Gaussian 
 the control endpoint) and relocalise (scenario relocalisations, ``reset_every_s``): the world
 frame jumps and ``reset_counter`` increments, quality dips for 0.5 s.
 
-The datagram is ``companion.vo``'s (``capture_time_us`` = the companion's CLOCK_MONOTONIC at
-capture: the camera and the companion share this machine's clock). Optionally the same sample
-goes out as MAVLink ODOMETRY (frame MAV_FRAME_LOCAL_FRD, child MAV_FRAME_BODY_FRD, velocity in
-the body frame) from component 197, the way a VIO bridge would talk to a companion.
+The camera is separate hardware (issue 10): ``capture_time_us`` is on *its* clock
+(`SenderClock`: time since the mock's boot, plus ``clock_offset_s``, running ``clock_drift_ppm``
+fast, with ``clock_jitter_us`` of Gaussian stamping noise; ``clock: monotonic`` stamps this
+machine's CLOCK_MONOTONIC instead), and its world's x axis is ``frame_yaw_deg`` off the camera's
+heading at start. A ``reboot`` restarts that clock at 0 and the VIO world (reset_counter + 1).
+The datagram is ``companion.vo``'s. Optionally the same sample goes out as MAVLink ODOMETRY
+(frame MAV_FRAME_LOCAL_FRD, child MAV_FRAME_BODY_FRD, velocity in the body frame) from
+component 197, the way a VIO board would talk to a companion.
 """
 
 from __future__ import annotations
@@ -33,6 +37,32 @@ MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY = 197
 def _rz(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class SenderClock:
+    """The VIO's clock in microseconds, as a function of this machine's CLOCK_MONOTONIC (us):
+    ``offset + (mono - boot) * (1 + ppm 1e-6) + N(0, jitter)``; ``boot`` is the first reading (or
+    the last `reboot`). ``own=False``: the monotonic clock itself (no offset, drift or jitter)."""
+
+    def __init__(self, own: bool, offset_s: float, drift_ppm: float, jitter_us: float, rng: np.random.Generator):
+        self.own, self.offset_us, self.k, self.jitter_us, self.rng = own, offset_s * 1e6, drift_ppm * 1e-6, jitter_us, rng
+        self.boot_mono_us: int | None = None
+        self.reboots = 0
+
+    def now_us(self, mono_us: int, jitter: bool = True) -> int:
+        if not self.own:
+            return int(mono_us)
+        if self.boot_mono_us is None:
+            self.boot_mono_us = int(mono_us)
+        t = self.offset_us + (mono_us - self.boot_mono_us) * (1.0 + self.k)
+        if jitter and self.jitter_us > 0:
+            t += self.rng.normal(0.0, self.jitter_us)
+        return max(0, int(t))
+
+    def reboot(self, mono_us: int) -> None:
+        """The board restarts: its clock counts again from 0 (the configured offset is gone)."""
+        self.boot_mono_us, self.offset_us = int(mono_us), 0.0
+        self.reboots += 1
 
 
 @dataclass(frozen=True)
@@ -66,6 +96,9 @@ class VioCamera:
         self.cut_until_s = -math.inf
         self.sent = 0
         self.dropped = 0
+        self.clock = SenderClock(cfg.clock == "own", cfg.clock_offset_s, cfg.clock_drift_ppm, cfg.clock_jitter_us,
+                                 np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0]))
+        self._frame_yaw = math.radians(cfg.frame_yaw_deg)
 
     def _camera_pose(self, p_enu, v_enu, q_enu_flu, omega_flu):
         r_wb = quat_to_rot(q_enu_flu)
@@ -78,7 +111,7 @@ class VioCamera:
         x = r_wc[:, 0]
         if math.hypot(x[0], x[1]) < 0.3:  # camera looking up/down: use its z axis for heading
             x = -r_wc[:, 2] if r_wc[2, 0] < 0 else r_wc[:, 2]
-        self._yaw0 = math.atan2(x[1], x[0])
+        self._yaw0 = math.atan2(x[1], x[0]) + self._frame_yaw  # the VIO world's x axis (ENU yaw)
         self._origin = p_c.copy()
 
     def capture(self, t_s: float, mono_us: int, p_enu, v_enu, q_enu_flu, omega_flu) -> None:
@@ -110,11 +143,18 @@ class VioCamera:
             q_v = quat_normalize(quat_mul(q_v, dq))
         v_v = r0 @ v_c + rng.normal(0.0, cfg.vel_noise_m_s, 3)
         quality = 50 if t_s - self._reset_t < 0.5 else 100
-        sample = vo.VoSample(seq=self._seq, capture_time_us=mono_us, p_vio_m=p_v, q_vio_cam=q_v, v_vio_m_s=v_v,
+        sample = vo.VoSample(seq=self._seq, capture_time_us=self.clock.now_us(mono_us), p_vio_m=p_v, q_vio_cam=q_v, v_vio_m_s=v_v,
                              omega_cam_rad_s=w_c, reset_counter=self.reset_counter & 0xFF, quality=quality,
                              pose_var_m2=max(cfg.pos_noise_m, 1e-4) ** 2)
         self._seq += 1
         self._pending.append((t_s + cfg.latency_s, sample))
+
+    def reboot(self, t_s: float, mono_us: int, p_enu, v_enu, q_enu_flu, omega_flu) -> None:
+        """The VIO board restarts: clock from 0, a new world where the camera is now (reset_counter + 1)."""
+        self.clock.reboot(mono_us)
+        p_c, r_wc, _, _ = self._camera_pose(p_enu, v_enu, q_enu_flu, omega_flu)
+        self._rebase(p_c, r_wc)
+        self._bump_reset(t_s)
 
     def _bump_reset(self, t_s: float) -> None:
         self.reset_counter += 1

@@ -17,7 +17,9 @@ Layout (all keys optional; defaults are PX4 SITL's)::
     camera: {enabled: true, port: 14660, rate_hz: 200, latency_s: 0.005, pos_noise_m: 0.002,
              att_noise_rad: 0.002, vel_noise_m_s: 0.01, dropout_prob: 0.0, reset_every_s: 0,
              mount_rpy_deg: [0, 0, 0], t_body_cam_m: [0, 0, 0],
-             odometry_port: 0}          # >0: also send MAVLink ODOMETRY there
+             odometry_port: 0,          # >0: also send MAVLink ODOMETRY there
+             clock: own, clock_offset_s: 0, clock_drift_ppm: 20, clock_jitter_us: 100,
+             frame_yaw_deg: 30, odometry_rate_hz: 0, odometry_on_api: false, timesync: true}
     control_port: 14670             # JSON-over-UDP control endpoint (0: off)
     truth: {path: "", rate_hz: 100}   # ground-truth MCAP ("" : no file)
     params: {COM_OBL_RC_ACT: 4, ...}  # PX4 parameter overrides
@@ -62,6 +64,15 @@ class CameraConfig:
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     t_body_cam_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     odometry_port: int = 0
+    # the VIO as separate hardware (issue 10): its own clock, its own world heading
+    clock: str = "own"  # own (since the mock's boot + offset, drifting, jittered) | monotonic (this machine's)
+    clock_offset_s: float = 0.0
+    clock_drift_ppm: float = 20.0
+    clock_jitter_us: float = 100.0
+    frame_yaw_deg: float = 30.0  # VIO world x axis relative to the camera's heading at start (CCW)
+    odometry_rate_hz: float = 0.0  # ODOMETRY decimation (0: every sample)
+    odometry_on_api: bool = False  # also send ODOMETRY from compid 197 on the API (vehicle) link
+    timesync: bool = True  # the VIO component answers TIMESYNC on its own odometry port
 
 
 @dataclass(frozen=True)
@@ -179,6 +190,16 @@ def parse_config(data: Mapping[str, Any] | None, source: str = "<dict>") -> Mock
         mount_rpy_deg=_vec3(source, "camera.mount_rpy_deg", cam.get("mount_rpy_deg", c0.mount_rpy_deg), 180.0),
         t_body_cam_m=_vec3(source, "camera.t_body_cam_m", cam.get("t_body_cam_m", c0.t_body_cam_m), 2.0),
         odometry_port=_num(source, "camera.odometry_port", cam.get("odometry_port", 0), 0, 65535, True),
+        clock=_choice(source, "camera.clock", cam.get("clock", c0.clock), ("own", "monotonic")),
+        clock_offset_s=_num(source, "camera.clock_offset_s", cam.get("clock_offset_s", c0.clock_offset_s), 0.0, 1e9),
+        clock_drift_ppm=_num(source, "camera.clock_drift_ppm", cam.get("clock_drift_ppm", c0.clock_drift_ppm),
+                             -1000.0, 1000.0),
+        clock_jitter_us=_num(source, "camera.clock_jitter_us", cam.get("clock_jitter_us", c0.clock_jitter_us),
+                             0.0, 10000.0),
+        frame_yaw_deg=_num(source, "camera.frame_yaw_deg", cam.get("frame_yaw_deg", c0.frame_yaw_deg), -180.0, 180.0),
+        odometry_rate_hz=_num(source, "camera.odometry_rate_hz", cam.get("odometry_rate_hz", 0.0), 0.0, 1000.0),
+        odometry_on_api=bool(cam.get("odometry_on_api", c0.odometry_on_api)),
+        timesync=bool(cam.get("timesync", c0.timesync)),
     )
     kw["control_port"] = _num(source, "control_port", d.get("control_port", base.control_port), 0, 65535, True)
     tr = _mapping(source, "truth", d.get("truth"), {"path", "rate_hz"})

@@ -142,6 +142,9 @@ class Vehicle:
         self._param_queue: list[tuple[Link, str]] = []
         self._cam_sock: socket.socket | None = None
         self._odo_link = None
+        self._odo_transport = None
+        self._odo_last_t = -math.inf
+        self._vio_api_mav = m.MAVLink(None, srcSystem=SYSID, srcComponent=MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
         self.truth_rec = TruthRecorder(cfg.truth_path) if cfg.truth_path else None
         self._last_status: tuple | None = None
         self.cpu_load = 0.0
@@ -258,12 +261,28 @@ class Vehicle:
             self._cam_sock.sendto(vo.encode(sample), (self.cfg.host, self.cfg.camera.port))
         except OSError:
             pass
+        cam = self.cfg.camera
+        if self._odo_link is None and not cam.odometry_on_api:
+            return
+        if cam.odometry_rate_hz > 0:  # a VIO board's ODOMETRY rate (30-50 Hz), decimated from the camera's
+            t = self.t_s
+            if t - self._odo_last_t < 1.0 / cam.odometry_rate_hz - 0.5 / cam.rate_hz:
+                return
+            self._odo_last_t = t
+        fields = odometry_fields(sample)
         if self._odo_link is not None:
             mav, addr = self._odo_link
             try:
-                self._cam_sock.sendto(mav.odometry_encode(**odometry_fields(sample)).pack(mav), addr)
+                self._odo_transport.sendto(mav.odometry_encode(**fields).pack(mav), addr)
                 mav.seq = (mav.seq + 1) % 256
-            except OSError:
+            except (OSError, AttributeError):
+                pass
+        if cam.odometry_on_api and self.links:  # the VIO component on the vehicle's link, as PX4 forwards it
+            api, mav = self.links[0], self._vio_api_mav
+            try:
+                api.transport.sendto(mav.odometry_encode(**fields).pack(mav), api.remote)
+                mav.seq = (mav.seq + 1) % 256
+            except (OSError, AttributeError):
                 pass
 
     def _send_param(self, link: Link, name: str) -> None:
@@ -486,8 +505,13 @@ class Vehicle:
                                  "ev_sample_age_s": self.estimator.last_sample_age_s},
                     "timesync_converged": self.timesync.converged, "rtf": self.rtf, "cpu": self.cpu_load,
                     "lost_s": self.lost_s,
-                    "camera": None if cam is None else {"sent": cam.sent, "dropped": cam.dropped,
-                                                        "reset_counter": cam.reset_counter}}
+                    "camera": None if cam is None else {
+                        "sent": cam.sent, "dropped": cam.dropped, "reset_counter": cam.reset_counter,
+                        "frame_yaw_deg": self.cfg.camera.frame_yaw_deg, "clock": self.cfg.camera.clock,
+                        "clock_reboots": cam.clock.reboots,
+                        # the VIO clock minus this machine's CLOCK_MONOTONIC now (s): what a companion maps
+                        "clock_offset_now_s": (cam.clock.now_us(int(time.monotonic() * 1e6), jitter=False)
+                                               - int(time.monotonic() * 1e6)) * 1e-6}}
         if cmd == "attach_payload":
             self.plant.attach_payload(float(req["mass_kg"]), req.get("offset_flu_m", (0.0, 0.0, 0.0)),
                                       str(req.get("name", "payload")))
@@ -508,11 +532,17 @@ class Vehicle:
                 p_c, r_wc, _, _ = self.camera._camera_pose(st.p_enu_m, st.v_enu_m_s, st.q_enu_flu, st.omega_flu_rad_s)
                 self.camera._rebase(p_c, r_wc)
                 self.camera._bump_reset(self.t_s)
+        elif cmd == "camera_reboot":
+            if self.camera is None:
+                return {"ok": False, "error": "camera disabled (camera.enabled: false)"}
+            st = self.plant.state
+            self.camera.reboot(self.t_s, self.mono_us(self.t_s), st.p_enu_m, st.v_enu_m_s, st.q_enu_flu,
+                               st.omega_flu_rad_s)
         elif cmd == "shutdown":
             self._stop.set()
         else:
             return {"ok": False, "error": f"unknown cmd {cmd!r}; known: status, attach_payload, release_payload, "
-                                          "camera_cut, camera_restore, camera_reset, shutdown"}
+                                          "camera_cut, camera_restore, camera_reset, camera_reboot, shutdown"}
         self.event("control", json.dumps(req))
         return {"ok": True, "t_s": self.t_s}
 
@@ -527,8 +557,25 @@ class Vehicle:
         self._cam_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._cam_sock.setblocking(False)
         if self.camera is not None and self.cfg.camera.odometry_port:
-            self._odo_link = (m.MAVLink(None, srcSystem=SYSID, srcComponent=MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY),
-                              (host, self.cfg.camera.odometry_port))
+            mav = m.MAVLink(None, srcSystem=SYSID, srcComponent=MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
+            mav.robust_parsing = True
+            self._odo_link = (mav, (host, self.cfg.camera.odometry_port))
+            vehicle = self
+
+            class VioPort(asyncio.DatagramProtocol):
+                """The VIO component's own port: ODOMETRY out; TIMESYNC requests answered on its clock."""
+
+                def datagram_received(self, data, addr):
+                    cam = vehicle.camera
+                    if not vehicle.cfg.camera.timesync or cam is None:
+                        return
+                    for msg in mav.parse_buffer(data) or []:
+                        if msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
+                            now_ns = cam.clock.now_us(int(time.monotonic() * 1e6), jitter=False) * 1000
+                            vehicle._odo_transport.sendto(mav.timesync_encode(now_ns, msg.ts1).pack(mav), addr)
+                            mav.seq = (mav.seq + 1) % 256
+
+            self._odo_transport, _ = await loop.create_datagram_endpoint(VioPort, local_addr=(host, 0))
         if self.cfg.control_port:
             vehicle = self
 

@@ -13,8 +13,11 @@ link:
 
 vo:
   source: udp                        # udp | mavlink | replay
-  udp: {host: 127.0.0.1, port: 14660}
-  mavlink: {url: null}               # ODOMETRY from compid 197: null = on the vehicle link
+  udp: {host: 127.0.0.1, port: 14660, clock: sender}   # clock: monotonic (default: the driver stamps this
+                                     # machine's CLOCK_MONOTONIC) | sender (its own clock: mapped, as sitl_mock's camera)
+  mavlink: {url: null, sysid: null, compid: 197, timesync_hz: 10}   # url null = ODOMETRY on the vehicle link;
+                                     # sysid null = the vehicle's; TIMESYNC to the VIO at timesync_hz (0 = one-way only)
+  yaw_align: auto                    # auto (LOCAL_FRD ODOMETRY) | always | never: VO heading aligned to PX4's
   replay: {path: null}
   mount: {rpy_deg: [0, 0, 0], t_m: [0, 0, 0]}   # camera in the body frame (FLU)
   gate: {max_jump_m: 0.3, max_speed_m_s: 10}

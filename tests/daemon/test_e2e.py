@@ -50,8 +50,9 @@ def rig(tmp_path_factory):
         daemon = Daemon(tmp, mock, DAEMON_EXTRA)
         daemon.wait_socket()
         st0 = mock.status()
-        rig = {"tmp": tmp, "mock": mock, "pilot": pilot, "daemon": daemon,
-               "p0": np.array(st0["p_enu_m"]), "yaw0": float(euler_from_quat(st0["q_enu_flu"])[2])}
+        # the VIO world's x axis is the camera's heading at start turned by the camera's frame_yaw_deg
+        rig = {"tmp": tmp, "mock": mock, "pilot": pilot, "daemon": daemon, "p0": np.array(st0["p_enu_m"]),
+               "yaw0": float(euler_from_quat(st0["q_enu_flu"])[2]) + math.radians(st0["camera"]["frame_yaw_deg"])}
         yield rig
         daemon = rig["daemon"]  # a test may have restarted it
     finally:
@@ -102,6 +103,12 @@ def test_flight_hover_jumps_takeover_geofence(rig):
     st = d.status()
     assert st["vo_ok"] and st["odometry_sent"] > 0 and st["setpoints_sent"] == 0 and st["mode"] == "idle"
     assert 30 <= st["vo_rate_hz"] <= 250
+    # the camera stamps on its own clock (since the mock's boot, 20 ppm fast): mapped one way
+    c, cam = st["vo_clock"], mock.status()["camera"]
+    print(f"camera clock mapping: {c}")
+    assert c["method"] == "one-way" and c["converged"] and st["vo_stale_samples"] == 0, c
+    # our offset (ours - its) plus its offset now (its - ours) is the latency floor inside the one-way offset
+    assert -0.001 < c["offset_s"] + cam["clock_offset_now_s"] < 0.02, (c, cam)
     pre = d.request({"cmd": "preflight"})["preflight"]
     assert pre["ok"], pre
 

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as m
 
 from companion import vo
 from companion.frames import enu_to_ned, q_ned_frd_from_q_enu_flu
+from companion.vo_clock import VoClock
 from companion.vo_sources import CameraMount, pose_from_datagram
 
 
@@ -34,6 +35,7 @@ class Client:
         self.cam = None
         self.forwarding = camera_port is not None
         self.odometry_sent = 0
+        self.vo_clock = VoClock("sender")  # the camera stamps on its own clock: mapped onto ours
         if camera_port is not None:
             self.cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.cam.bind(("127.0.0.1", camera_port))
@@ -89,10 +91,11 @@ class Client:
             if not self.forwarding:
                 continue
             pose = pose_from_datagram(vo.decode(data), CameraMount.identity())
+            t_cap_us, _ = self.vo_clock.map(pose.capture_time_us, time.monotonic_ns() // 1000)
             p = enu_to_ned(pose.p_enu_m)
             q = q_ned_frd_from_q_enu_flu(pose.q_enu_flu)
             nan21 = [math.nan] + [0.0] * 20
-            self.conn.mav.odometry_send(pose.capture_time_us, m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
+            self.conn.mav.odometry_send(t_cap_us, m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
                                         *p.tolist(), q.tolist(), *[math.nan] * 3, *[math.nan] * 3, nan21, nan21,
                                         pose.reset_counter, m.MAV_ESTIMATOR_TYPE_VIO, pose.quality)
             self.odometry_sent += 1

@@ -149,7 +149,8 @@ def test_config_errors_name_key_and_range():
 
 def test_camera_world_frame_is_where_tracking_started():
     cam = VioCamera(CameraConfig(pos_noise_m=0.0, att_noise_rad=0.0, vel_noise_m_s=0.0, latency_s=0.01,
-                                 mount_rpy_deg=(0.0, 0.0, 0.0)), CameraFaults(), np.random.default_rng(0))
+                                 mount_rpy_deg=(0.0, 0.0, 0.0), frame_yaw_deg=0.0, clock="monotonic"),
+                    CameraFaults(), np.random.default_rng(0))
     q = quat_from_euler(0.0, 0.0, math.pi / 2)  # facing north
     cam.capture(0.0, 0, np.array([3.0, 4.0, 1.0]), np.zeros(3), q, np.zeros(3))
     cam.capture(0.005, 5000, np.array([3.0, 5.0, 1.0]), np.array([0.0, 1.0, 0.0]), q, np.zeros(3))
@@ -157,6 +158,30 @@ def test_camera_world_frame_is_where_tracking_started():
     s0, s1 = cam.poll(0.02)
     assert np.allclose(s0.p_vio_m, 0.0) and np.allclose(s1.p_vio_m, [1.0, 0.0, 0.0])  # north = forward
     assert np.allclose(s1.v_vio_m_s, [1.0, 0.0, 0.0]) and abs(euler_from_quat(s1.q_vio_cam)[2]) < 1e-9
+    assert (s0.capture_time_us, s1.capture_time_us) == (0, 5000)  # clock: monotonic
+
+
+def test_camera_as_separate_hardware_own_clock_and_world_heading():
+    """Defaults: the VIO world's x axis is 30 deg off the camera's start heading; stamps on the VIO's
+    clock (offset, drift, jitter), restarted by a reboot together with the world."""
+    cfg = CameraConfig(pos_noise_m=0.0, att_noise_rad=0.0, vel_noise_m_s=0.0, latency_s=0.0, clock_offset_s=10800.0,
+                       clock_drift_ppm=100.0, clock_jitter_us=0.0)
+    assert cfg.frame_yaw_deg == 30.0 and cfg.clock == "own"
+    cam = VioCamera(cfg, CameraFaults(), np.random.default_rng(0))
+    q = quat_from_euler(0.0, 0.0, math.pi / 2)  # facing north
+    mono0 = 7_000_000_000
+    cam.capture(0.0, mono0, np.array([0.0, 0.0, 1.0]), np.zeros(3), q, np.zeros(3))
+    cam.capture(10.0, mono0 + 10_000_000, np.array([0.0, 1.0, 1.0]), np.zeros(3), q, np.zeros(3))
+    s0, s1 = cam.poll(10.0)
+    assert s0.capture_time_us == 10_800_000_000 and s1.capture_time_us == 10_800_000_000 + 10_001_000  # 100 ppm
+    # the camera faces north = 30 deg clockwise of the VIO x axis; 1 m north reads 30 deg right of forward
+    assert math.isclose(euler_from_quat(s1.q_vio_cam)[2], -math.radians(30.0), abs_tol=1e-9)
+    assert np.allclose(s1.p_vio_m, [math.cos(math.radians(30)), -math.sin(math.radians(30)), 0.0], atol=1e-9)
+    cam.reboot(10.0, mono0 + 10_000_000, np.array([0.0, 1.0, 1.0]), np.zeros(3), q, np.zeros(3))
+    cam.capture(10.5, mono0 + 10_500_000, np.array([0.0, 1.0, 1.0]), np.zeros(3), q, np.zeros(3))
+    (s2,) = cam.poll(10.5)
+    assert s2.capture_time_us == 500_050 and s2.reset_counter == s1.reset_counter + 1
+    assert np.allclose(s2.p_vio_m, 0.0, atol=1e-9)
 
 
 @pytest.mark.parametrize("nav", list(Nav))
@@ -221,7 +246,7 @@ def test_camera_mounting_and_relocalisation_as_the_daemon_undoes_them():
 
     rpy, lever = (0.0, 0.0, 90.0), (0.1, 0.0, 0.05)
     cam = VioCamera(CameraConfig(pos_noise_m=0.0, att_noise_rad=0.0, vel_noise_m_s=0.0, latency_s=0.0,
-                                 mount_rpy_deg=rpy, t_body_cam_m=lever),
+                                 mount_rpy_deg=rpy, t_body_cam_m=lever, frame_yaw_deg=20.0),
                     CameraFaults(relocalisations=((0.5, (0.3, 0.0, 0.0), 0.0),)), np.random.default_rng(0))
     mount = CameraMount.from_rpy_deg(rpy, lever)
     yaw0 = 0.3
@@ -230,7 +255,7 @@ def test_camera_mounting_and_relocalisation_as_the_daemon_undoes_them():
     cam.capture(0.0, 0, p0, np.zeros(3), q, np.zeros(3))
     cam.capture(0.1, 100_000, p1, np.zeros(3), q, np.zeros(3))
     a, b = (pose_from_datagram(s, mount) for s in cam.poll(0.2))
-    cam_yaw0 = yaw0 + math.pi / 2  # the VIO world's x is where the camera looked at start
+    cam_yaw0 = yaw0 + math.pi / 2 + math.radians(20.0)  # the VIO world's x: the camera's start heading + 20 deg
     c, s = math.cos(-cam_yaw0), math.sin(-cam_yaw0)
     expected = R_ENU_VIO @ (np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ (p1 - p0))
     assert np.allclose(b.p_enu_m - a.p_enu_m, expected, atol=1e-9)

@@ -395,6 +395,7 @@ class Daemon:
             "vehicle_link_ok": self.vehicle_link_ok(),
             "p_enu_m": est.p_enu_m.tolist(),
             "v_enu_m_s": est.v_enu_m_s.tolist(),
+            "yaw_enu_rad": est.yaw_enu_rad,
             "ref_p_enu_m": None if ref is None else ref.p_enu_m.tolist(),
             "error_m": None if ref is None else float(np.linalg.norm(est.p_enu_m - ref.p_enu_m)),
             "eps_hat": self.cascade.snapshot().eps_hat.tolist(),

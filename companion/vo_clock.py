@@ -124,6 +124,7 @@ class OneWayLimits:
     window_s: float = 1.0
     history_windows: int = 30
     min_windows: int = 3
+    drift_windows: int = 10  # the drift (ppm) is reported once the line spans this many windows
     reorder_tolerance_s: float = 0.2
     jump_s: float = 0.1
     jump_samples: int = 10
@@ -217,8 +218,9 @@ class OneWayClock:
 
     @property
     def drift_ppm(self) -> float:
-        """The sender's clock rate minus ours, in ppm (NaN until two windows are in)."""
-        if self._fit is None or len(self._minima) < 2:
+        """The sender's clock rate minus ours, in ppm (NaN until ``drift_windows`` windows are in: over a
+        few seconds a fraction of a millisecond of jitter in the minima reads as 100 ppm)."""
+        if self._fit is None or len(self._minima) < max(2, self.limits.drift_windows):
             return math.nan
         return -self._fit[2] * 1e6
 

@@ -100,6 +100,7 @@ def test_flight_hover_jumps_takeover_geofence(rig):
     # VO forwarded to the vehicle from boot, fused by its estimator; origin set once fused
     wait_for("VO fused and origin set", lambda: (lambda e: e["ev_fusing"] and e["xy_valid"] and e["global_valid"])(
         mock.status()["estimate"]), 15, diag=_diag(rig))
+    wait_for("VO clock mapping converged", lambda: d.status()["vo_clock"]["converged"], 10, diag=_diag(rig))
     st = d.status()
     assert st["vo_ok"] and st["odometry_sent"] > 0 and st["setpoints_sent"] == 0 and st["mode"] == "idle"
     assert 30 <= st["vo_rate_hz"] <= 250

@@ -8,7 +8,7 @@ link:
 
 vo:
   source: udp
-  udp: {host: 127.0.0.1, port: 14660}
+  udp: {host: 127.0.0.1, port: 14660, clock: monotonic}   # `companion camera realsense` maps the T265's clock
   mount: {rpy_deg: [0, 0, 0], t_m: [0.08, 0, -0.03]}
 
 loop:

@@ -233,42 +233,43 @@ def plot(run: Run, outdir: str | pathlib.Path, name: str = "flight") -> list[pat
     return [path]
 
 
-def mission_frame_from_truth(p0_enu_m, q0_enu_flu):
+def mission_frame_from_truth(p0_enu_m, q0_enu_flu, frame_yaw_deg: float = 0.0):
     """Map the mock's ground truth (plant ENU) into the daemon's mission frame.
 
-    The VIO world is the camera's pose where tracking started (x forward, y left, z up) and the
-    daemon reads it as north-west-up (docs/daemon.md, Frames), so
-    ``p_mission = Rz(pi/2 - yaw0) (p - p0)`` with ``p0``, ``yaw0`` the vehicle at rest before
-    the flight (the camera mounted without rotation or offset, as in configs/daemon/sitl.yaml).
+    The VIO world is the camera's position where tracking started, its x axis ``frame_yaw_deg``
+    (sitl_mock's ``camera.frame_yaw_deg``) counter-clockwise of the camera's heading there, y
+    left, z up, and the daemon reads it as north-west-up (docs/daemon.md, Frames), so
+    ``p_mission = Rz(pi/2 - yaw0 - frame_yaw) (p - p0)`` with ``p0``, ``yaw0`` the vehicle at rest
+    before the flight (the camera mounted without rotation or offset, as in configs/daemon/sitl.yaml).
     """
     from companion.frames import euler_from_quat
 
     p0 = np.asarray(p0_enu_m, float)
-    a = np.pi / 2 - float(euler_from_quat(np.asarray(q0_enu_flu, float))[2])
+    a = np.pi / 2 - float(euler_from_quat(np.asarray(q0_enu_flu, float))[2]) - np.radians(frame_yaw_deg)
     rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
     return lambda p: (np.asarray(p, float) - p0) @ rz.T
 
 
-def truth_positions(run: Run, truth: list[dict], wall_minus_mono_s: float) -> np.ndarray:
+def truth_positions(run: Run, truth: list[dict], wall_minus_mono_s: float, frame_yaw_deg: float = 0.0) -> np.ndarray:
     """The mock's true position (N x 3, mission frame) at each loop's time.
 
     ``truth``: the mock's ``/truth`` messages (``sitl_mock.truth.read_truth``), stamped with the
     wall clock; ``wall_minus_mono_s``: ``time.time() - time.monotonic()`` on this machine, which
     puts them on the daemon's monotonic clock.
     """
-    to_mission = mission_frame_from_truth(truth[0]["p_enu_m"], truth[0]["q_enu_flu"])
+    to_mission = mission_frame_from_truth(truth[0]["p_enu_m"], truth[0]["q_enu_flu"], frame_yaw_deg)
     tw = np.array([m["wall_time_ns"] for m in truth]) * 1e-9 - wall_minus_mono_s
     p = to_mission(np.array([m["p_enu_m"] for m in truth]))
     return np.stack([np.interp(run.t_mono_s, tw, p[:, i]) for i in range(3)], axis=1)
 
 
-def truth_metrics(run: Run, truth: list[dict], wall_minus_mono_s: float) -> dict:
+def truth_metrics(run: Run, truth: list[dict], wall_minus_mono_s: float, frame_yaw_deg: float = 0.0) -> dict:
     """Tracking judged by the ground truth: true position against the daemon's reference.
 
     ``frame_agreement_m`` (median distance of the daemon's VO estimate to the mapped truth)
     shows that the frames are understood; a large value makes the other numbers meaningless.
     """
-    p_true = truth_positions(run, truth, wall_minus_mono_s)
+    p_true = truth_positions(run, truth, wall_minus_mono_s, frame_yaw_deg)
     use = run.sent & np.all(np.isfinite(run.ref_p_enu_m), axis=1) & np.all(np.isfinite(run.p_enu_m), axis=1)
     if not use.any():
         return {"truth_mse_m2": None, "truth_rmse_m": None, "truth_max_error_m": None, "frame_agreement_m": None}

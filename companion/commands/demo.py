@@ -168,6 +168,11 @@ class Ports:
         return cls(*udp, free_tcp_port())
 
 
+#: The mock's camera stamps on its own clock and its VIO world's heading is this far off the
+#: vehicle's (sitl_mock's defaults, issue 10); the truth is mapped into the mission frame with it.
+CAMERA_FRAME_YAW_DEG = 30.0
+
+
 def mock_config(ports: Ports, run_dir: pathlib.Path) -> dict:
     """The mock in vision-only mode, on the demo's ports, with its ground truth in the run dir."""
     return {
@@ -177,7 +182,7 @@ def mock_config(ports: Ports, run_dir: pathlib.Path) -> dict:
             "api": {"listen_port": ports.mock_api_listen, "remote_port": ports.mock_api_remote, "mode": "onboard"},
             "gcs": {"listen_port": ports.mock_gcs_listen, "remote_port": ports.mock_gcs_remote, "mode": "normal"},
         },
-        "camera": {"enabled": True, "port": ports.camera},
+        "camera": {"enabled": True, "port": ports.camera, "frame_yaw_deg": CAMERA_FRAME_YAW_DEG},
         "control_port": ports.mock_control,
         "truth": {"path": str(run_dir / "truth.mcap"), "rate_hz": 100},
         # PX4's offboard-loss action Land: a dead daemon lands the vehicle (what preflight requires).
@@ -377,7 +382,7 @@ def _truth_summary(rec, path: pathlib.Path, wall_minus_mono_s: float) -> dict | 
         return {"error": f"{path}: {exc}"}
     if not truth:
         return None
-    out = analysis.truth_metrics(rec, truth, wall_minus_mono_s)
+    out = analysis.truth_metrics(rec, truth, wall_minus_mono_s, CAMERA_FRAME_YAW_DEG)
     if status:
         out["landed_disarmed_at_end"] = bool(status[-1].get("landed")) and not status[-1].get("armed")
     return out

@@ -26,7 +26,7 @@ import yaml
 
 from companion import analysis
 from companion.commands.demo import Ports, Stack, daemon_argv, daemon_overrides, start_stack, tail, wait_until
-from companion.commands.demo import _daemon_answers
+from companion.commands.demo import CAMERA_FRAME_YAW_DEG, _daemon_answers
 
 from ._util import PYTHON, REPO, PtyUdpBridge
 
@@ -214,7 +214,7 @@ def test_mission_flies_every_phase_lands_and_disarms(flights):
     assert analysis.metrics(flights.loops)["failsafe_events"] == []
     assert flights.exit_codes["mock"] == 0, tail(flights.run_dir / "mock.log")
     truth = read_truth(flights.run_dir / "truth.mcap")
-    p_true = analysis.truth_positions(flights.loops, truth, flights.wall_minus_mono_s)
+    p_true = analysis.truth_positions(flights.loops, truth, flights.wall_minus_mono_s, CAMERA_FRAME_YAW_DEG)
     assert p_true[:, 2].max() > 1.3  # it flew: the truth reached the jumps' 1.4 m
     status = [s for s in read_truth(flights.run_dir / "truth.mcap", "/status")
               if s["wall_time_ns"] * 1e-9 - flights.wall_minus_mono_s <= flights.loops.t_mono_s[-1] + 1.0]
@@ -225,10 +225,10 @@ def test_tracking_within_bounds_judged_by_ground_truth(flights):
     loops = flights.loops
     truth = read_truth(flights.run_dir / "truth.mcap")
     # The frame mapping is right: the daemon's VO estimate sits on the truth.
-    agreement = analysis.truth_metrics(loops, truth, flights.wall_minus_mono_s)["frame_agreement_m"]
+    agreement = analysis.truth_metrics(loops, truth, flights.wall_minus_mono_s, CAMERA_FRAME_YAW_DEG)["frame_agreement_m"]
     assert agreement < FRAME_AGREEMENT_M, agreement
     assert flights.result["ok"], flights.result.get("error")
-    err = np.linalg.norm(analysis.truth_positions(loops, truth, flights.wall_minus_mono_s) - loops.ref_p_enu_m, axis=1)
+    err = np.linalg.norm(analysis.truth_positions(loops, truth, flights.wall_minus_mono_s, CAMERA_FRAME_YAW_DEG) - loops.ref_p_enu_m, axis=1)
     starts = [e["t_mono_s"] for e in loops.events if e.get("kind") == "mission_start"]
     t_jumps, t_circle = starts[-2], starts[-1]
     t = loops.t_mono_s

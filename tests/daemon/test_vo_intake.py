@@ -202,3 +202,31 @@ def test_camera_datagrams_on_another_clock_are_mapped():
         assert st["vo_clock"]["sender"] == "udp"
     finally:
         cm.__exit__(None, None, None)
+
+
+def test_realign_at_engage_when_px4s_heading_moved_and_config_errors():
+    import pytest
+
+    from companion.config import ConfigError
+    from companion.daemon_config import load_daemon_config
+    from companion.vo_intake import VoIntake
+    from tests.daemon.test_loop_config import SITL
+
+    cfg = replace(load_daemon_config(SITL).vo, source="mavlink")
+    vi = VoIntake(cfg, 1)
+    msg = _wire(_odo(1000, frame=MAV_FRAME_LOCAL_FRD))
+    pose, _ = vi.odometry(msg, CameraMount.identity(), 2000)
+    aligned, text = vi.align(pose, math.radians(10.0))
+    assert "aligned" in text and math.isclose(math.degrees(euler_from_quat(aligned.q_enu_flu)[2]), 10.0, abs_tol=1e-6)
+    assert vi.realign(aligned, math.radians(10.5)) == ""  # within 1 deg: kept
+    text = vi.realign(aligned, math.radians(14.0))
+    assert "re-aligned" in text and vi.align_resets == 1
+    again, _ = vi.align(pose, math.radians(14.0))
+    assert math.isclose(math.degrees(euler_from_quat(again.q_enu_flu)[2]), 14.0, abs_tol=1e-6)
+    assert again.reset_counter == pose.reset_counter + 1  # a new VO frame for PX4 and the estimate
+    with pytest.raises(ConfigError, match=r"vo\.udp\.clock"):
+        load_daemon_config(SITL, {"vo.udp.clock": "gps"})
+    with pytest.raises(ConfigError, match=r"vo\.mavlink\.compid"):
+        load_daemon_config(SITL, {"vo.mavlink.compid": 0})
+    with pytest.raises(ConfigError, match=r"vo\.mavlink\.timesync_hz"):
+        load_daemon_config(SITL, {"vo.mavlink.timesync_hz": 500})

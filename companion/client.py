@@ -284,18 +284,20 @@ class Drone:
         return (await self.daemon.request("status"))["status"]
 
     async def wait_ready(self, timeout_s: float = 30.0) -> dict:
-        """Until the daemon reports VO flowing and PX4's ESTIMATOR_STATUS a valid local position."""
+        """Until the daemon reports VO flowing, its VO clock mapping converged (``status.vo_clock``; a
+        daemon without one counts as converged) and PX4's ESTIMATOR_STATUS a valid local position."""
         deadline = time.monotonic() + timeout_s
         st: dict = {}
         while time.monotonic() < deadline:
             st = await self.status()
-            if (st.get("vo_ok") and self.local_position_valid() and time.monotonic() - self._t_position < 1.0
+            clock_ok = (st.get("vo_clock") or {}).get("converged", True)
+            if (st.get("vo_ok") and clock_ok and self.local_position_valid() and time.monotonic() - self._t_position < 1.0
                     and self.flight_mode != "UNKNOWN"):
                 return st
             await asyncio.sleep(0.2)
         raise VehicleError(
             f"not ready after {timeout_s} s: daemon vo_ok={st.get('vo_ok')} (VO age {st.get('vo_age_s')} s, "
-            f"{st.get('vo_rate_hz')} Hz), PX4 ESTIMATOR_STATUS flags={self.estimator_flags} (need bits "
+            f"{st.get('vo_rate_hz')} Hz, clock {st.get('vo_clock')}), PX4 ESTIMATOR_STATUS flags={self.estimator_flags} (need bits "
             f"{LOCAL_POSITION_FLAGS} set), MAVSDK position fresh={time.monotonic() - self._t_position < 1.0}, "
             f"flight mode {self.flight_mode}; "
             f"the vehicle said: {self.vehicle_said()}"

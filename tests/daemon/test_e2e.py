@@ -42,7 +42,9 @@ DAEMON_EXTRA = ["--set", "failsafe.vo_stale_s=0.35",
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("e2e")
-    mock = Mock(tmp, PARAMS)
+    # the camera as separate hardware: its clock 3 h off and 100 ppm fast (its world 30 deg off, the default)
+    (tmp / "camera.yaml").write_text("camera: {clock_offset_s: 10800, clock_drift_ppm: 100, clock_jitter_us: 100}\n")
+    mock = Mock(tmp, PARAMS, config=tmp / "camera.yaml")
     pilot = daemon = None
     try:
         wait_for("mock up", lambda: _try(mock.status), 15)
@@ -104,7 +106,7 @@ def test_flight_hover_jumps_takeover_geofence(rig):
     st = d.status()
     assert st["vo_ok"] and st["odometry_sent"] > 0 and st["setpoints_sent"] == 0 and st["mode"] == "idle"
     assert 30 <= st["vo_rate_hz"] <= 250
-    # the camera stamps on its own clock (since the mock's boot, 20 ppm fast): mapped one way
+    # the camera stamps on its own clock (3 h off, 100 ppm fast): mapped one way
     c, cam = st["vo_clock"], mock.status()["camera"]
     print(f"camera clock mapping: {c}")
     assert c["method"] == "one-way" and c["converged"] and st["vo_stale_samples"] == 0, c

@@ -122,9 +122,9 @@ class TimesyncFilter:
 @dataclass(frozen=True)
 class OneWayLimits:
     window_s: float = 1.0
-    history_windows: int = 30
+    history_windows: int = 60
     min_windows: int = 3
-    drift_windows: int = 10  # the drift (ppm) is reported once the line spans this many windows
+    drift_windows: int = 30  # the drift (ppm) is reported once the line spans this many windows
     reorder_tolerance_s: float = 0.2
     jump_s: float = 0.1
     jump_samples: int = 10
@@ -218,8 +218,8 @@ class OneWayClock:
 
     @property
     def drift_ppm(self) -> float:
-        """The sender's clock rate minus ours, in ppm (NaN until ``drift_windows`` windows are in: over a
-        few seconds a fraction of a millisecond of jitter in the minima reads as 100 ppm)."""
+        """The sender's clock rate minus ours, in ppm (NaN until ``drift_windows`` windows are in: over
+        10 s, 0.3 ms of jitter in the minima reads as 60 ppm; over 30 s it is a few ppm)."""
         if self._fit is None or len(self._minima) < max(2, self.limits.drift_windows):
             return math.nan
         return -self._fit[2] * 1e6

@@ -70,7 +70,7 @@ def _soak(seconds: float, reboot_at_s: float):
 
 
 def _check(seconds):
-    st, err_ms, checks, stale, events = _soak(seconds, reboot_at_s=seconds / 2)
+    st, err_ms, checks, stale, events = _soak(seconds, reboot_at_s=seconds / 3)
     c = st["vo_clock"]
     print(f"soak {seconds:.0f} s simulated: {checks} checks, mapped-capture error ms: min {err_ms.min():.3f} "
           f"p50 {np.median(err_ms):.3f} max {err_ms.max():.3f}; clock {c}")

@@ -66,13 +66,13 @@ def test_odometry_on_the_senders_clock_is_mapped_and_fresh():
     t = [5_000_000_000_000]  # our clock at 5000 s
     cm, d, events = _mavlink_daemon(t)
     try:
-        _stream(d, t, sender_t0_us=3 * HOUR_US, seconds=12.0)  # a VIO booted 3 h ago, 100 ppm fast
+        _stream(d, t, sender_t0_us=3 * HOUR_US, seconds=35.0)  # a VIO booted 3 h ago, 100 ppm fast
         st = d.status()
         c = st["vo_clock"]
         assert st["vo_ok"] and st["vo_rate_hz"] >= 29, st
         assert c["converged"] and c["method"] == "one-way" and c["sender"] == "1/197"
-        # offset = our clock - the sender's (which gained 100 ppm of 12 s), plus the 2 ms latency floor in it
-        assert abs(c["offset_s"] - (5000.0 - 3 * 3600.0 + 0.002 - 12.0 * 100e-6)) < 2e-4, c
+        # offset = our clock - the sender's (which gained 100 ppm of 35 s), plus the 2 ms latency floor in it
+        assert abs(c["offset_s"] - (5000.0 - 3 * 3600.0 + 0.002 - 35.0 * 100e-6)) < 2e-4, c
         assert st["vo_age_s"] < 0.003 and st["vo_stale_samples"] == 0
         assert abs(c["drift_ppm"] - 100.0) < 20.0, c
         from companion import preflight as pf

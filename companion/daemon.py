@@ -51,6 +51,7 @@ from companion.vo_sources import (
     UdpVoSource,
     VoGate,
     VoPose,
+    odometry_problem,
     replay_source,
 )
 
@@ -211,9 +212,9 @@ class Daemon:
             self.event("vo_yaw_aligned", text)
         self.on_pose(aligned)
 
-    def on_vo_error(self, text: str) -> None:
+    def on_vo_error(self, text: str, source: str = "udp") -> None:
         self.vo_rejects += 1
-        self.recorder.offer("/vo", {"accepted": False, "reason": text, "source": "udp"})
+        self.recorder.offer("/vo", {"accepted": False, "reason": text, "source": source})
 
     def vo_rate_hz(self) -> float:
         if len(self.vo_times) < 2:
@@ -227,6 +228,10 @@ class Daemon:
         t = msg.get_type()
         if t == "ODOMETRY" and self.cfg.vo.source == "mavlink":
             if self.vo.is_vio(msg):
+                problem = odometry_problem(msg)
+                if problem:  # a frame this does not read: counted, recorded with the reason
+                    self.on_vo_error(problem, source="mavlink")
+                    return
                 pose, ev = self.vo.odometry(msg, self.mount, self.clock_ns() // 1000)
                 if ev:
                     self.event("vo_clock", f"VIO {self.vo.sysid}/{self.vo.compid}: {ev}")

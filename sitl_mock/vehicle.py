@@ -671,6 +671,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-port", type=int, help="UDP port of the companion for VIO datagrams (default 14660)")
     p.add_argument("--no-camera", action="store_true", help="no VIO camera")
     p.add_argument("--odometry-port", type=int, help="also send the camera as MAVLink ODOMETRY to this port")
+    p.add_argument("--camera-clock", choices=("own", "monotonic"),
+                   help="camera stamps: its own clock (default: since boot + offset, drifting) or CLOCK_MONOTONIC")
     p.add_argument("--control-port", type=int, help="JSON control endpoint UDP port (0: off; default 14670)")
     p.add_argument("--truth", metavar="MCAP", help="write ground truth to this MCAP file")
     p.add_argument("--attitude-controller", choices=("px4", "neural_fxsmc"))
@@ -701,6 +703,8 @@ def config_from_args(args) -> MockConfig:
         cam = replace(cam, odometry_port=args.odometry_port)
     if args.no_camera:
         cam = replace(cam, enabled=False)
+    if args.camera_clock is not None:
+        cam = replace(cam, clock=args.camera_clock)
     kw["camera"] = cam
     if args.control_port is not None:
         kw["control_port"] = args.control_port

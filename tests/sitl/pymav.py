@@ -23,7 +23,8 @@ from companion.vo_sources import CameraMount, pose_from_datagram
 class Client:
     """Listens where the mock sends (udpin), as MAVSDK/QGC do; sysid 255."""
 
-    def __init__(self, listen_port: int, camera_port: int | None = None, sysid: int = 255):
+    def __init__(self, listen_port: int, camera_port: int | None = None, sysid: int = 255,
+                 camera_clock: str = "sender"):
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{listen_port}", source_system=sysid,
                                                source_component=190, dialect="common")
         self.last: dict[str, object] = {}
@@ -35,7 +36,8 @@ class Client:
         self.cam = None
         self.forwarding = camera_port is not None
         self.odometry_sent = 0
-        self.vo_clock = VoClock("sender")  # the camera stamps on its own clock: mapped onto ours
+        # the mock's camera stamps on its own clock (mapped onto ours), or with --camera-clock monotonic on ours
+        self.vo_clock = VoClock("identity" if camera_clock == "monotonic" else "sender")
         if camera_port is not None:
             self.cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.cam.bind(("127.0.0.1", camera_port))

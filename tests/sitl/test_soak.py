@@ -10,8 +10,9 @@ pytestmark = [pytest.mark.e2e, pytest.mark.soak]
 
 
 def test_timesync_converges_after_about_50_s_and_stamps_odometry(start_mock):
-    mp = start_mock("--vision")
-    c = Client(mp.api_remote, camera_port=mp.camera_port)  # answers TIMESYNC with its monotonic clock
+    # a camera on the companion's clock (one-way mapping of a camera's own clock would hide its 5 ms latency)
+    mp = start_mock("--vision", "--camera-clock", "monotonic")
+    c = Client(mp.api_remote, camera_port=mp.camera_port, camera_clock="monotonic")  # answers TIMESYNC with its monotonic clock
     try:
         assert c.wait("HEARTBEAT", 10) is not None
         c.pump(40.0)

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from companion.frames import euler_from_quat
+from companion.recorder import read_mcap
 from tests.daemon.harness import Daemon, Mock, free_udp_port, rmse, truth_window, wait_for
 
 pytestmark = pytest.mark.e2e
@@ -117,6 +118,15 @@ def test_odometry_on_vehicle_link_own_clock_one_way_with_reboot_in_flight(tmp_pa
         _land(d, mock)
         text = d.proc.text()
         assert "failsafe_vo_stale" not in text and "vo_clock" in text
+        # the /vo records carry the sender's stamp and the mapping (real MCAP, read back)
+        path = d.status()["recording"]
+        d.proc.stop()
+        vo_recs = [m for _, m in read_mcap(path).messages["/vo"] if m.get("accepted")]
+        stamps = [m["stamp_us"] for m in vo_recs]
+        assert min(stamps) < 60e6 < 3 * 3600e6 < max(stamps), "stamps before (3 h+) and after the reboot (from 0)"
+        assert all(m["capture_time_us"] - m["stamp_us"] == pytest.approx(m["clock"]["offset_s"] * 1e6, abs=50e3)
+                   for m in vo_recs[-100:])
+        assert {m["clock"]["method"] for m in vo_recs} == {"one-way"} and vo_recs[-1]["clock"]["reacquisitions"] == 1
     finally:
         d.proc.stop()
         mock.proc.stop()

@@ -729,10 +729,11 @@ class Daemon:
             vio.on_message.append(self.on_message)
             await vio.start()
             self._closers.append(vio.close)
-        if cfg.vo.source == "mavlink" and cfg.vo.timesync_hz > 0:
-            asyncio.create_task(self._vio_timesync(vio if cfg.vo.mavlink_url is not None else self.link))
         elif cfg.vo.source == "replay":
             asyncio.create_task(replay_source(cfg.vo.replay_path, self.on_pose, lambda: self.clock_ns() // 1000))
+        if cfg.vo.source == "mavlink" and cfg.vo.timesync_hz > 0:
+            task = asyncio.create_task(self._vio_timesync(vio if cfg.vo.mavlink_url is not None else self.link))
+            self._closers.insert(0, task.cancel)
         servers = []
         self.servers = servers
         if not serve:

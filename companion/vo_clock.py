@@ -65,8 +65,8 @@ class TimesyncFilter:
         self.skew_us = 0.0  # offset change per accepted sample
         self._alpha, self._beta = ALPHA_GAIN_INITIAL, BETA_GAIN_INITIAL
         self._high_deviation = 0
-        self._last_now_us: int | None = None
-        self._dt_us = math.nan  # mean local interval between accepted samples (for ppm)
+        self._samples: deque[tuple[int, float]] = deque(maxlen=3000)  # (now_us, measured offset): the drift line
+        self._drift_cache: tuple[int, float] = (-(10**18), math.nan)
 
     @property
     def converged(self) -> bool:
@@ -103,20 +103,28 @@ class TimesyncFilter:
         else:  # double exponential smoothing: offset and its rate (skew)
             self.offset_us = self._alpha * offset_us + (1.0 - self._alpha) * (self.offset_us + self.skew_us)
             self.skew_us = self._beta * (self.offset_us - prev) + (1.0 - self._beta) * self.skew_us
-        if self._last_now_us is not None:
-            dt = now_us - self._last_now_us
-            self._dt_us = dt if not math.isfinite(self._dt_us) else 0.95 * self._dt_us + 0.05 * dt
-        self._last_now_us = now_us
+        self._samples.append((now_us, offset_us))
         self.sequence += 1
         self._high_deviation = 0
         return True
 
     @property
     def drift_ppm(self) -> float:
-        """The sender's clock rate minus ours, in ppm (offset falls when the sender runs fast)."""
-        if not (math.isfinite(self._dt_us) and self._dt_us > 0) or self.sequence < 2:
+        """The sender's clock rate minus ours, in ppm (offset falls when the sender runs fast): the slope
+        of a line through the accepted offset samples once they span 20 s (the filter's own skew, a
+        few us per sample, is too coarse for ppm); refitted at most once a second."""
+        if not self._samples:
             return math.nan
-        return -self.skew_us / self._dt_us * 1e6
+        t_last = self._samples[-1][0]
+        if t_last - self._drift_cache[0] < 1_000_000:
+            return self._drift_cache[1]
+        t = np.array([p[0] for p in self._samples], dtype=float)
+        drift = math.nan
+        if t[-1] - t[0] >= 20e6:
+            d = np.array([p[1] for p in self._samples], dtype=float)
+            drift = -float(np.polyfit(t - t[-1], d, 1)[0]) * 1e6
+        self._drift_cache = (t_last, drift)
+        return drift
 
 
 @dataclass(frozen=True)

@@ -146,12 +146,16 @@ def test_odometry_on_own_link_own_clock_timesync(tmp_path):
         print(f"own-link ODOMETRY clock mapping: {c}; mock camera {cam}")
         # TIMESYNC measures the offset itself (half the round trip removed): within a few ms
         assert abs(c["offset_s"] + cam["clock_offset_now_s"]) < 0.005, (c, cam)
-        assert c["drift_ppm"] is not None and abs(c["drift_ppm"] - 100.0) < 60.0, c
         hover_rmse, _ = _fly_hover(d, mock)
-        print(f"hover RMSE (truth) {hover_rmse:.4f} m, status {d.status()['vo_clock']}")
+        c = d.status()["vo_clock"]
+        print(f"hover RMSE (truth) {hover_rmse:.4f} m, status {c}")
         assert hover_rmse < 0.1
-        assert d.status()["vo_clock"]["method"] == "timesync" and d.status()["vo_stale_samples"] == 0
+        assert c["method"] == "timesync" and d.status()["vo_stale_samples"] == 0
         _land(d, mock)
+        # the drift line spans more than 20 s by now (10 s to converge at 50 Hz, then the flight)
+        c = d.status()["vo_clock"]
+        print(f"after landing: {c}")
+        assert c["drift_ppm"] is not None and abs(c["drift_ppm"] - 100.0) < 30.0, c
     finally:
         d.proc.stop()
         mock.proc.stop()

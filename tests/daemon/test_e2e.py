@@ -42,7 +42,9 @@ DAEMON_EXTRA = ["--set", "failsafe.vo_stale_s=0.35",
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("e2e")
-    mock = Mock(tmp, PARAMS)
+    # the camera as separate hardware: its clock 3 h off and 100 ppm fast (its world 30 deg off, the default)
+    (tmp / "camera.yaml").write_text("camera: {clock_offset_s: 10800, clock_drift_ppm: 100, clock_jitter_us: 100}\n")
+    mock = Mock(tmp, PARAMS, config=tmp / "camera.yaml")
     pilot = daemon = None
     try:
         wait_for("mock up", lambda: _try(mock.status), 15)
@@ -50,8 +52,9 @@ def rig(tmp_path_factory):
         daemon = Daemon(tmp, mock, DAEMON_EXTRA)
         daemon.wait_socket()
         st0 = mock.status()
-        rig = {"tmp": tmp, "mock": mock, "pilot": pilot, "daemon": daemon,
-               "p0": np.array(st0["p_enu_m"]), "yaw0": float(euler_from_quat(st0["q_enu_flu"])[2])}
+        # the VIO world's x axis is the camera's heading at start turned by the camera's frame_yaw_deg
+        rig = {"tmp": tmp, "mock": mock, "pilot": pilot, "daemon": daemon, "p0": np.array(st0["p_enu_m"]),
+               "yaw0": float(euler_from_quat(st0["q_enu_flu"])[2]) + math.radians(st0["camera"]["frame_yaw_deg"])}
         yield rig
         daemon = rig["daemon"]  # a test may have restarted it
     finally:
@@ -99,9 +102,16 @@ def test_flight_hover_jumps_takeover_geofence(rig):
     # VO forwarded to the vehicle from boot, fused by its estimator; origin set once fused
     wait_for("VO fused and origin set", lambda: (lambda e: e["ev_fusing"] and e["xy_valid"] and e["global_valid"])(
         mock.status()["estimate"]), 15, diag=_diag(rig))
+    wait_for("VO clock mapping converged", lambda: d.status()["vo_clock"]["converged"], 10, diag=_diag(rig))
     st = d.status()
     assert st["vo_ok"] and st["odometry_sent"] > 0 and st["setpoints_sent"] == 0 and st["mode"] == "idle"
     assert 30 <= st["vo_rate_hz"] <= 250
+    # the camera stamps on its own clock (3 h off, 100 ppm fast): mapped one way
+    c, cam = st["vo_clock"], mock.status()["camera"]
+    print(f"camera clock mapping: {c}")
+    assert c["method"] == "one-way" and c["converged"] and st["vo_stale_samples"] == 0, c
+    # our offset (ours - its) plus its offset now (its - ours) is the latency floor inside the one-way offset
+    assert -0.001 < c["offset_s"] + cam["clock_offset_now_s"] < 0.02, (c, cam)
     pre = d.request({"cmd": "preflight"})["preflight"]
     assert pre["ok"], pre
 

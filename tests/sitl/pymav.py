@@ -16,13 +16,15 @@ from pymavlink.dialects.v20 import common as m
 
 from companion import vo
 from companion.frames import enu_to_ned, q_ned_frd_from_q_enu_flu
+from companion.vo_clock import VoClock
 from companion.vo_sources import CameraMount, pose_from_datagram
 
 
 class Client:
     """Listens where the mock sends (udpin), as MAVSDK/QGC do; sysid 255."""
 
-    def __init__(self, listen_port: int, camera_port: int | None = None, sysid: int = 255):
+    def __init__(self, listen_port: int, camera_port: int | None = None, sysid: int = 255,
+                 camera_clock: str = "sender"):
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{listen_port}", source_system=sysid,
                                                source_component=190, dialect="common")
         self.last: dict[str, object] = {}
@@ -34,6 +36,8 @@ class Client:
         self.cam = None
         self.forwarding = camera_port is not None
         self.odometry_sent = 0
+        # the mock's camera stamps on its own clock (mapped onto ours), or with --camera-clock monotonic on ours
+        self.vo_clock = VoClock("identity" if camera_clock == "monotonic" else "sender")
         if camera_port is not None:
             self.cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.cam.bind(("127.0.0.1", camera_port))
@@ -89,10 +93,11 @@ class Client:
             if not self.forwarding:
                 continue
             pose = pose_from_datagram(vo.decode(data), CameraMount.identity())
+            t_cap_us, _ = self.vo_clock.map(pose.capture_time_us, time.monotonic_ns() // 1000)
             p = enu_to_ned(pose.p_enu_m)
             q = q_ned_frd_from_q_enu_flu(pose.q_enu_flu)
             nan21 = [math.nan] + [0.0] * 20
-            self.conn.mav.odometry_send(pose.capture_time_us, m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
+            self.conn.mav.odometry_send(t_cap_us, m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
                                         *p.tolist(), q.tolist(), *[math.nan] * 3, *[math.nan] * 3, nan21, nan21,
                                         pose.reset_counter, m.MAV_ESTIMATOR_TYPE_VIO, pose.quality)
             self.odometry_sent += 1

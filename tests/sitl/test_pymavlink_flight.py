@@ -102,6 +102,11 @@ def test_vision_only_arming_rules_flight_and_loss_to_land(start_mock):
         assert "GLOBAL_POSITION_INT" not in c.last
         c.conn.mav.set_gps_global_origin_send(1, int(47.3977 * 1e7), int(8.5456 * 1e7), 488000)
         assert c.wait("GLOBAL_POSITION_INT", 3) is not None
+        # The commander (PX4's and the mock's) sees the new global position on its next tick, not
+        # when the stream sends it: arming right after GLOBAL_POSITION_INT can still be denied with
+        # "no global position" (a race PX4 has too). HOME_POSITION is sent only once the commander
+        # has set home from the global position, so it is the event to wait for.
+        assert c.wait("HOME_POSITION", 10) is not None
         assert c.arm() == m.MAV_RESULT_ACCEPTED, (c.statustexts, mp.control("status"))
         assert param_int(c.set_param_int("COM_OBL_RC_ACT", 4)) == 4  # offboard loss -> Land
 

@@ -15,6 +15,24 @@ Loop (plant at ``1 / scenario.dt_s``, 1 kHz by default):
   (``inner="px4"``, what PX4 runs on the real vehicle);
 - the plant integrates one RK4 step with the commands held (zero-order hold).
 
+The scenario's ``controller:`` section (optional; :class:`LoopSettings`, validated here) sets up
+the companion side the way the vehicle runs it::
+
+    controller:
+      position_rate_hz: 100      # the daemon's rate (default: SimOptions.position_rate_hz)
+      attitude_rate_hz: 250      # PX4's attitude/rate loops (default: SimOptions.attitude_rate_hz)
+      record_rate_hz: 50         # trace sampling (default: SimOptions.record_rate_hz)
+      hover_thrust_init: 0.5     # MPC_THR_HOVER in the output unit: Neural-FxSMC's eps_hat[z] starts at
+                                 # minus it (as the daemon), the PX4 loop's hover estimator starts at it,
+                                 # FxSMC / CSMC take it as their nominal hover thrust m0 g0
+      vo: {rate_hz: 60, latency_s: 0.045, pos_noise_m: 0.002, vel_noise_m_s: 0.01, phase_s: 0.0}
+      px4_gains: {att_p: 1.1, rate_p: 0.8, rate_i: 1.0, rate_d: 1.2}   # x PX4's defaults (inner loop)
+
+With ``vo`` the position controller reads only VO samples: the true position and velocity taken
+every ``1 / rate_hz`` (from ``phase_s``), with Gaussian noise, delivered ``latency_s`` later; each
+position step uses the newest sample delivered by then (the daemon's estimate holds the last
+pose). The inner loop keeps reading the ``sensor`` model (PX4 flies its attitude on the IMU).
+
 Controllers (``controller=``): ``neural-fxsmc`` (H1's PositionCascade), ``fxsmc`` (FxSMC [14],
 reconstructed), ``csmc`` (CSMC [1]), ``csmc-nn`` (CSMC + RBFN), ``px4`` (PX4-like position loop;
 inner loop always PX4-like). ``network=False`` is the ablation: Neural-FxSMC with W_hat held at 0
@@ -33,6 +51,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections import deque
 import pathlib
 import sys
 import time
@@ -46,9 +65,9 @@ from companion.config import ControllerConfig, load_controller_config, load_yaml
 from companion.control import baselines
 from companion.control.baselines import attitude_target
 from companion.control.cascade import AttitudeNeuralFxSMC, AttitudeTarget, PositionCascade, Reference
-from companion.control.px4_like import AttitudeLoop, HoverThrustParams, PositionControl
+from companion.control.px4_like import AttitudeGains, AttitudeLoop, HoverThrustParams, PositionControl, RateGains
 from companion.trajectory import from_spec
-from sitl_mock.scenario import Scenario, load_scenario
+from sitl_mock.scenario import Scenario, SensorSpec, load_scenario
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 BASE_CONFIG = REPO / "configs" / "sim.yaml"
@@ -75,6 +94,9 @@ class SimOptions:
     duration_s: float | None = None
     seed: int | None = None
     stop_on_divergence: bool = True
+    divergence_m: float = 100.0  # |p - p_ref| beyond which the run is stopped as diverged
+    stop_on_crash: bool = False  # stop at a crash: tilt > crash_tilt_deg, or the ground after the take-off
+    crash_tilt_deg: float = 60.0
 
 
 @dataclass(frozen=True)
@@ -126,6 +148,7 @@ class SimMetrics:
     hover_thrust_final: float
     nonfinite_commands: int
     diverged: bool
+    stopped: str = ""  # why the run ended early: "", "diverged", "crash: tilt", "crash: ground", "crash: nan"
 
 
 @dataclass(frozen=True)
@@ -180,19 +203,120 @@ def load_tuned_config(base: str | pathlib.Path = BASE_CONFIG, overrides: dict[st
     return parse_controller_config(apply_overrides(load_yaml(base), ov), source=f"{base} + tuned overrides")
 
 
+# ------------------------------------------------------------------------- loop settings
+_VO_KEYS = {"rate_hz", "latency_s", "pos_noise_m", "vel_noise_m_s", "phase_s"}
+_GAIN_KEYS = ("att_p", "rate_p", "rate_i", "rate_d")
+_LOOP_KEYS = {"position_rate_hz", "attitude_rate_hz", "record_rate_hz", "hover_thrust_init", "vo", "px4_gains"}
+
+
+@dataclass(frozen=True)
+class VoSettings:
+    """The VO the position controller reads (module docstring): sample rate (Hz), latency (s),
+    noise standard deviations (m, m/s), time of the first sample (s)."""
+
+    rate_hz: float
+    latency_s: float = 0.0
+    pos_noise_m: float = 0.0
+    vel_noise_m_s: float = 0.0
+    phase_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """A scenario's ``controller:`` section (module docstring). ``None``: not given."""
+
+    position_rate_hz: float | None = None
+    attitude_rate_hz: float | None = None
+    record_rate_hz: float | None = None
+    hover_thrust_init: float | None = None
+    vo: VoSettings | None = None
+    px4_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # att_p, rate_p, rate_i, rate_d
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> "LoopSettings":
+        data, where = dict(sc.controller or {}), f"{sc.source}: controller"
+
+        def num(d, key, lo, hi, default=None, path=where):
+            v = d.get(key, default)
+            if v is None:
+                return None
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+                raise ValueError(f"{path}.{key} = {v!r}: allowed range [{lo}, {hi}]")
+            return float(v)
+
+        def mapping(key, known):
+            d = data.get(key)
+            if not isinstance(d, dict):
+                raise ValueError(f"{where}.{key} = {d!r}: must be a mapping with keys {sorted(known)}")
+            extra = sorted(set(d) - set(known))
+            if extra:
+                raise ValueError(f"{where}: unknown key '{key}.{extra[0]}' (known: {sorted(known)})")
+            return d
+
+        extra = sorted(set(data) - _LOOP_KEYS)
+        if extra:
+            raise ValueError(f"{where}: unknown key {extra[0]!r} (known: {sorted(_LOOP_KEYS)})")
+        vo = None
+        if data.get("vo") is not None:
+            d = mapping("vo", _VO_KEYS)
+            if d.get("rate_hz") is None:
+                raise ValueError(f"{where}.vo.rate_hz = None: required, a rate in [1, 1000] Hz")
+            vo = VoSettings(num(d, "rate_hz", 1.0, 1000.0, path=f"{where}.vo"),
+                            num(d, "latency_s", 0.0, 1.0, 0.0, f"{where}.vo"),
+                            num(d, "pos_noise_m", 0.0, 1.0, 0.0, f"{where}.vo"),
+                            num(d, "vel_noise_m_s", 0.0, 10.0, 0.0, f"{where}.vo"),
+                            num(d, "phase_s", 0.0, 1.0, 0.0, f"{where}.vo"))
+        gains = (1.0, 1.0, 1.0, 1.0)
+        if data.get("px4_gains") is not None:
+            d = mapping("px4_gains", _GAIN_KEYS)
+            gains = tuple(num(d, k, 0.1, 10.0, 1.0, f"{where}.px4_gains") for k in _GAIN_KEYS)
+        return cls(num(data, "position_rate_hz", 1.0, 10000.0), num(data, "attitude_rate_hz", 1.0, 10000.0),
+                   num(data, "record_rate_hz", 0.1, 10000.0), num(data, "hover_thrust_init", 0.0, 1e4),
+                   vo, gains)  # type: ignore[arg-type]
+
+
+class _VoSampler:
+    """VO samples of the true state (``LoopSettings.vo``): taken on the plant's time grid every
+    ``1 / rate_hz`` from ``phase_s``, noise added, delivered ``latency_s`` later."""
+
+    def __init__(self, vo: VoSettings, rng: np.random.Generator, p0: np.ndarray):
+        self.vo, self.rng = vo, rng
+        self._period = 1.0 / vo.rate_hz
+        self._next_t = vo.phase_s
+        self._pending: deque = deque()
+        self.p_enu_m, self.v_enu_m_s = np.array(p0, float), np.zeros(3)  # before the first sample: at rest
+
+    def due(self, t_s: float) -> bool:
+        return t_s >= self._next_t - 1e-9
+
+    def sample(self, t_s: float, p_enu_m: np.ndarray, v_enu_m_s: np.ndarray) -> None:
+        n = self.rng.standard_normal(6)
+        self._pending.append((t_s + self.vo.latency_s, p_enu_m + self.vo.pos_noise_m * n[:3],
+                              v_enu_m_s + self.vo.vel_noise_m_s * n[3:]))
+        while self._next_t <= t_s + 1e-9:
+            self._next_t += self._period
+
+    def latest(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        while self._pending and self._pending[0][0] <= t_s + 1e-9:
+            _, self.p_enu_m, self.v_enu_m_s = self._pending.popleft()
+        return self.p_enu_m, self.v_enu_m_s
+
+
 # ----------------------------------------------------------------------------- controllers
 class _PX4Position:
     """Adapter: the PX4-like position loop behind PositionCascade's ``step`` interface.
-    Its diagnostics ``S`` is the velocity error (v - v_sp)."""
+    Its diagnostics ``S`` is the velocity error (v - v_sp). ``hover_init``: MPC_THR_HOVER in the
+    output unit (default half the config's thrust_max)."""
 
     pc_tilt = math.radians(45.0)
 
-    def __init__(self, config: ControllerConfig):
+    def __init__(self, config: ControllerConfig, hover_init: float | None = None):
         out = config.output
         self.thrust_unit = "N" if out.thrust_unit == "newton" else "normalized"
         tmax = out.thrust_max
         self._limits = (0.0, tmax, math.tan(self.pc_tilt))
-        self.pc = PositionControl(max_thrust=tmax, hover=HoverThrustParams(initial=0.5 * tmax, min_value=0.1 * tmax,
+        h0 = 0.5 * tmax if hover_init is None else hover_init
+        self.pc = PositionControl(max_thrust=tmax, hover=HoverThrustParams(initial=h0, min_value=0.1 * tmax,
                                                                            max_value=0.9 * tmax))
         self._v_prev: np.ndarray | None = None
         self._a = np.zeros(3)
@@ -209,26 +333,48 @@ class _PX4Position:
                                v_enu_m_s - t.vel_sp_enu_m_s, t.hover_thrust)
 
 
-def make_position_controller(name: str, config: ControllerConfig, tuned: dict | None = None):
+def make_position_controller(name: str, config: ControllerConfig, tuned: dict | None = None,
+                             hover_init: float | None = None):
     """Position controller ``name`` (see :data:`CONTROLLERS`) with the step interface of
     :class:`PositionCascade`: ``step(p, v, ref, dt_s, adapt=True) -> AttitudeTarget``.
-    ``tuned``: baseline gain overrides (None: ``configs/tuned/<name>.yaml`` if it exists)."""
+    ``tuned``: baseline gain overrides (None: ``configs/tuned/<name>.yaml`` if it exists).
+    ``hover_init``: MPC_THR_HOVER in the output unit, the only model knowledge any of them is
+    given: Neural-FxSMC's eps_hat[z] starts at minus it, the PX4 loop's hover estimator at it,
+    FxSMC and CSMC use it as their nominal hover thrust (m0 g0, g0 = 9.8); None: the defaults
+    (eps_hat = 0; half of thrust_max; the Sec IV vehicle's 2.3 kg)."""
     if name == "neural-fxsmc":
-        return PositionCascade(config)
+        cascade = PositionCascade(config)
+        if hover_init is not None:
+            snap = cascade.snapshot()
+            cascade.restore(replace(snap, eps_hat=np.array([snap.eps_hat[0], snap.eps_hat[1], -hover_init])))
+        return cascade
     if name == "px4":
-        return _PX4Position(config)
-    return baselines.make(name, config, read_overrides(name) if tuned is None else tuned)
+        return _PX4Position(config, hover_init)
+    gains = read_overrides(name) if tuned is None else tuned
+    if hover_init is not None and name in ("fxsmc", "csmc"):
+        nominal = baselines.NominalModel(hover_init / 9.8, 9.8)
+        cls = baselines.FxSMC if name == "fxsmc" else baselines.CSMC
+        gcls = baselines.FxSMCGains if name == "fxsmc" else baselines.CSMCGains
+        return cls(config, gcls(**dict(gains or {})), nominal)
+    return baselines.make(name, config, gains)
 
 
 class _Inner:
-    """Inner loop: AttitudeTarget + state -> torques (N m) and the torques before clamping."""
+    """Inner loop: AttitudeTarget + state -> torques (N m) and the torques before clamping.
+    The PX4-like loop is given the plant's bare inertia (its rate gains are tuned to the airframe,
+    as a flying PX4 vehicle's are), PX4's default gains times ``gain_scale`` (att P, rate P, I, D)
+    and the plant's torque limit (PX4's normalised +-1)."""
 
-    def __init__(self, kind: str, config: ControllerConfig, plant_params):
+    def __init__(self, kind: str, config: ControllerConfig, plant_params, gain_scale=(1.0, 1.0, 1.0, 1.0)):
         self.kind = kind
         if kind == "paper":
             self.att = AttitudeNeuralFxSMC(config)
         else:
-            self.loop = AttitudeLoop(plant_params.inertia_kg_m2, torque_limit_nm=float(max(config.output.torque_max_nm)))
+            ka, kp, ki, kd = gain_scale
+            ag, rg = AttitudeGains(), RateGains()
+            ag = replace(ag, p_rad_s_per_rad=tuple(ka * v for v in ag.p_rad_s_per_rad))
+            rg = replace(rg, p=tuple(kp * v for v in rg.p), i=tuple(ki * v for v in rg.i), d=tuple(kd * v for v in rg.d))
+            self.loop = AttitudeLoop(plant_params.inertia_kg_m2, ag, rg, torque_limit_nm=float(plant_params.max_torque_nm))
         self.last_diag = None
 
     def step(self, q, omega, target: AttitudeTarget, dt_s: float, landed: bool):
@@ -256,6 +402,7 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
     inner_kind = options.inner or ("px4" if options.controller == "px4" else "paper")
     if inner_kind not in INNER_LOOPS:
         raise ValueError(f"inner = {inner_kind!r}: allowed values {list(INNER_LOOPS)}")
+    loop = LoopSettings.from_scenario(sc)
     cfg = config or (load_tuned_config() if options.config is None else load_controller_config(options.config))
     seed = sc.seed if options.seed is None else options.seed
     duration = sc.duration_s if options.duration_s is None else options.duration_s
@@ -264,15 +411,17 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
 
     dt = sc.dt_s
     rate = 1.0 / dt
-    pos_every = _divider(rate, options.position_rate_hz, "position_rate_hz")
-    att_every = _divider(rate, options.attitude_rate_hz, "attitude_rate_hz")
-    rec_every = _divider(rate, options.record_rate_hz, "record_rate_hz")
+    pos_every = _divider(rate, loop.position_rate_hz or options.position_rate_hz, "position_rate_hz")
+    att_every = _divider(rate, loop.attitude_rate_hz or options.attitude_rate_hz, "attitude_rate_hz")
+    rec_every = _divider(rate, loop.record_rate_hz or options.record_rate_hz, "record_rate_hz")
 
     plant = sc.make_plant()
     traj = from_spec(sc.trajectory or {"type": "setpoint"}, tuple(plant.state.p_enu_m))
     sensor = sc.sensor_model()
-    pos_ctl = make_position_controller(options.controller, cfg, options.tuned)
-    inner = _Inner(inner_kind, cfg, plant.params)
+    sensor_every_step = sc.sensor != SensorSpec()  # its latency buffer needs every state
+    vo = None if loop.vo is None else _VoSampler(loop.vo, np.random.default_rng([seed, 3]), plant.state.p_enu_m)
+    pos_ctl = make_position_controller(options.controller, cfg, options.tuned, loop.hover_thrust_init)
+    inner = _Inner(inner_kind, cfg, plant.params, loop.px4_gains)
     sub = getattr(pos_ctl, "subsystem", None)
     if not options.network:
         if sub is None:
@@ -286,42 +435,60 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
     tv_thrust = tv_torque = 0.0
     prev_thrust = prev_torque = None
     target = None
+    ref = None
     torque = torque_cmd = np.zeros(3)
     thrust_n = 0.0
     nonfinite = 0
     diverged = False
+    stopped = ""
+    crash_cos = math.cos(math.radians(options.crash_tilt_deg))
+    airborne_from = float(sc.trajectory.get("takeoff_s", 0.0)) + 1.0 if sc.trajectory else 1.0
     pos_dt = dt * pos_every
     att_dt = dt * att_every
+    is_px4 = options.controller == "px4"
     t_wall = time.perf_counter()
     k_rec = 0
     last_progress = t_wall
+    obs = None
     for k in range(n_steps + 1):
         t = k * dt
-        st = plant.state
-        obs = sensor.observe(st)
-        ref = traj.reference(t)
-        landed = plant.on_ground
-        if k % pos_every == 0:
-            if options.controller == "px4":
-                target = pos_ctl.step(obs.p_enu_m, obs.v_enu_m_s, ref, pos_dt, landed=landed)
+        do_pos, do_att, do_rec = k % pos_every == 0, k % att_every == 0, k % rec_every == 0
+        st = plant.state if (sensor_every_step or do_pos or do_att or do_rec or (vo is not None and vo.due(t))) else None
+        if sensor_every_step:
+            obs = sensor.observe(st)
+        if vo is not None and vo.due(t):
+            vo.sample(t, st.p_enu_m, st.v_enu_m_s)
+        if do_pos or do_rec:
+            ref = traj.reference(t)
+        if do_pos:
+            if not sensor_every_step:
+                obs = sensor.observe(st)
+            p_obs, v_obs = (obs.p_enu_m, obs.v_enu_m_s) if vo is None else vo.latest(t)
+            landed = plant.on_ground
+            if is_px4:
+                target = pos_ctl.step(p_obs, v_obs, ref, pos_dt, landed=landed)
             else:
-                target = pos_ctl.step(obs.p_enu_m, obs.v_enu_m_s, ref, pos_dt)
+                target = pos_ctl.step(p_obs, v_obs, ref, pos_dt)
             if not options.network:
                 _zero_network(sub)
             thrust_n = _thrust_n(target.thrust, cfg, plant)
             if not math.isfinite(thrust_n):
                 nonfinite += 1
                 thrust_n = 0.0
-        if k % att_every == 0:
-            torque, torque_cmd = inner.step(obs.q_enu_flu, obs.omega_flu_rad_s, target, att_dt, landed)
+            if prev_thrust is not None:
+                tv_thrust += abs(target.thrust - prev_thrust)
+            prev_thrust = target.thrust
+        if do_att:
+            if not sensor_every_step:
+                obs = sensor.observe(st)
+            torque, torque_cmd = inner.step(obs.q_enu_flu, obs.omega_flu_rad_s, target, att_dt, plant.on_ground)
             if not np.all(np.isfinite(torque)):
                 nonfinite += 1
                 torque = np.zeros(3)
-        if prev_thrust is not None:
-            tv_thrust += abs(target.thrust - prev_thrust)
-            tv_torque += float(np.abs(torque - prev_torque).sum())
-        prev_thrust, prev_torque = target.thrust, torque
-        if k % rec_every == 0 and k_rec < n_rec:
+            if prev_torque is not None:
+                tv_torque += float(np.abs(torque - prev_torque).sum())
+            prev_torque = torque
+        if do_rec and k_rec < n_rec:
             i = k_rec
             rec["p"][i], rec["pr"][i], rec["v"][i] = st.p_enu_m, ref.p_enu_m, st.v_enu_m_s
             rec["eu"][i], rec["eud"][i] = st.euler_rad, target.euler_d_rad
@@ -334,10 +501,16 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
         if k == n_steps:
             break
         plant.step(thrust_n, torque)
-        if options.stop_on_divergence and (not np.all(np.isfinite(plant.state.p_enu_m))
-                                           or np.linalg.norm(plant.state.p_enu_m - ref.p_enu_m) > 100.0):
-            diverged = True
-            break
+        if do_pos:
+            p_now = plant.state.p_enu_m
+            if options.stop_on_divergence and (not np.all(np.isfinite(p_now))
+                                               or float(np.linalg.norm(p_now - ref.p_enu_m)) > options.divergence_m):
+                diverged, stopped = True, "diverged"
+                break
+            if options.stop_on_crash:
+                stopped = _crash(plant, t, airborne_from, crash_cos, nonfinite)
+                if stopped:
+                    break
         if progress and k % 1000 == 0 and time.perf_counter() - last_progress > 2.0:
             last_progress = time.perf_counter()
             print(f"  sim {sc.name} {options.controller}: t = {t:.0f}/{duration:.0f} s", file=sys.stderr)
@@ -349,9 +522,22 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
                      rec1["mass"][:n], rec1["sat"][:n].astype(bool))
     sim_t = k * dt
     eval_from = float(sc.trajectory.get("takeoff_s", 0.0)) if sc.trajectory else 0.0
-    metrics = _metrics(trace, eval_from, tv_thrust, tv_torque, max(sim_t, dt), target.thrust_unit, nonfinite, diverged)
+    metrics = _metrics(trace, eval_from, tv_thrust, tv_torque, max(sim_t, dt), target.thrust_unit, nonfinite, diverged,
+                       stopped)
     return SimResult(sc.name, options.controller, inner_kind, options.network, seed, sim_t, wall,
                      sim_t / wall if wall > 0 else math.inf, metrics, trace)
+
+
+def _crash(plant, t_s: float, airborne_from_s: float, crash_cos: float, nonfinite: int) -> str:
+    """The crash checks of ``SimOptions.stop_on_crash``: "" or the reason."""
+    if nonfinite:
+        return "crash: nan"
+    q = plant.state.q_enu_flu
+    if 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]) < crash_cos:  # cos(tilt): body z . world z
+        return "crash: tilt"
+    if t_s >= airborne_from_s and plant.on_ground:
+        return "crash: ground"
+    return ""
 
 
 def _zero_network(sub) -> None:
@@ -371,7 +557,7 @@ def _divider(rate: float, want_hz: float, key: str) -> int:
 
 
 def _metrics(tr: SimTrace, eval_from: float, tv_thrust: float, tv_torque: float, sim_t: float, unit: str,
-             nonfinite: int, diverged: bool) -> SimMetrics:
+             nonfinite: int, diverged: bool, stopped: str = "") -> SimMetrics:
     m = tr.t_s >= eval_from - 1e-9
     if not m.any():
         m = np.ones_like(tr.t_s, dtype=bool)
@@ -390,7 +576,7 @@ def _metrics(tr: SimTrace, eval_from: float, tv_thrust: float, tv_torque: float,
         torque_peak_nm=f(np.abs(tr.torque_nm).max()), torque_cmd_peak_nm=f(np.abs(tr.torque_cmd_nm).max()),
         chatter_thrust_per_s=tv_thrust / sim_t, chatter_torque_per_s=tv_torque / sim_t,
         saturated_fraction=f(tr.saturated.mean()), hover_thrust_final=f(tr.hover_thrust[-1]),
-        nonfinite_commands=nonfinite, diverged=diverged,
+        nonfinite_commands=nonfinite, diverged=diverged, stopped=stopped,
     )
 
 
@@ -411,7 +597,7 @@ def report(result: SimResult) -> str:
         f"  torque: peak {m.torque_peak_nm:.3f} N m (command before clamping {m.torque_cmd_peak_nm:.3f});"
         f" chattering (total variation per s): thrust {m.chatter_thrust_per_s:.3f} {u}/s, torque {m.chatter_torque_per_s:.3f} N m/s",
         f"  saturated {100 * m.saturated_fraction:.1f}% of the time; non-finite commands {m.nonfinite_commands}"
-        f"{'; DIVERGED' if m.diverged else ''}",
+        f"{'; DIVERGED' if m.diverged else ''}{'; stopped: ' + m.stopped if m.stopped and not m.diverged else ''}",
     ]
     return "\n".join(lines)
 

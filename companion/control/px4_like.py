@@ -43,6 +43,7 @@ import numpy as np
 
 from companion.frames import euler_from_quat, quat_conj, quat_mul, quat_normalize, quat_to_rot, rot_to_quat
 
+_I_FACTOR_RAD_S = math.radians(400.0)  # rate_control.cpp: I reduced for large rate errors
 G_ASSUMED_M_S2 = 9.80665  # PX4's CONSTANTS_ONE_G: the gravity the position loop assumes
 
 
@@ -87,28 +88,62 @@ class AttitudeControl:
             p[2] /= self._yaw_w  # compensate the yaw weight's rescaling (setProportionalGain)
         self._p = p
         self._lim = np.array(gains.rate_limit_rad_s, float)
+        self._p_t = tuple(float(v) for v in p)
+        self._lim_t = tuple(float(v) for v in self._lim)
 
     def update(self, q_enu_flu: np.ndarray, q_d_enu_flu: np.ndarray, yawspeed_ff_rad_s: float = 0.0) -> np.ndarray:
-        q = np.asarray(q_enu_flu, float)
-        qd = quat_normalize(q_d_enu_flu)
-        e_z = quat_to_rot(q)[:, 2]
-        e_z_d = quat_to_rot(qd)[:, 2]
-        qd_red = _quat_between(e_z, e_z_d)
-        if abs(qd_red[1]) > 1 - 1e-5 or abs(qd_red[2]) > 1 - 1e-5:
-            qd_red = qd
+        # Scalar arithmetic on Python floats (the numpy version's per-call cost on 3- and 4-vectors
+        # was most of a simulated second); the same operations in the same order as
+        # _quat_between / quat_mul / quat_to_rot (tests/sim/test_px4_like.py compares them).
+        w, x, y, z = (float(v) for v in q_enu_flu)
+        qdw, qdx, qdy, qdz = (float(v) for v in q_d_enu_flu)
+        n = math.sqrt(qdw * qdw + qdx * qdx + qdy * qdy + qdz * qdz)
+        if not math.isfinite(n) or n < 1e-12:
+            raise ValueError(f"quaternion {list(q_d_enu_flu)} has no usable norm")
+        qdw, qdx, qdy, qdz = qdw / n, qdx / n, qdy / n, qdz / n
+        if qdw < 0:
+            qdw, qdx, qdy, qdz = -qdw, -qdx, -qdy, -qdz
+        # body z axes (third columns of R(q), R(q_d))
+        ax, ay, az = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
+        bx, by, bz = 2 * (qdx * qdz + qdw * qdy), 2 * (qdy * qdz - qdw * qdx), 1 - 2 * (qdx * qdx + qdy * qdy)
+        dt = ax * bx + ay * by + az * bz
+        if dt < -1.0 + 1e-7:  # opposite tilt: the rare path, through the vector helper
+            rw, rx, ry, rz = (float(v) for v in _quat_between(np.array([ax, ay, az]), np.array([bx, by, bz])))
         else:
-            qd_red = quat_mul(qd_red, q)
-        qd_dyaw = _canonical(quat_mul(quat_conj(qd_red), qd))
-        w = min(1.0, max(-1.0, qd_dyaw[0]))
-        z = min(1.0, max(-1.0, qd_dyaw[3]))
-        qd = quat_mul(qd_red, np.array([math.cos(self._yaw_w * math.acos(w)), 0.0, 0.0,
-                                        math.sin(self._yaw_w * math.asin(z))]))
-        qe = _canonical(quat_mul(quat_conj(q), qd))
-        rate_sp = 2.0 * qe[1:] * self._p
+            rw, rx, ry, rz = 1.0 + dt, ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            rn = math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+            rw, rx, ry, rz = rw / rn, rx / rn, ry / rn, rz / rn
+        if abs(rx) > 1 - 1e-5 or abs(ry) > 1 - 1e-5:
+            rw, rx, ry, rz = qdw, qdx, qdy, qdz
+        else:  # qd_red * q
+            rw, rx, ry, rz = (rw * w - rx * x - ry * y - rz * z, rw * x + rx * w + ry * z - rz * y,
+                              rw * y - rx * z + ry * w + rz * x, rw * z + rx * y - ry * x + rz * w)
+        # qd_dyaw = canonical(conj(qd_red) * qd)
+        cw, cx, cy, cz = rw, -rx, -ry, -rz
+        yw_ = cw * qdw - cx * qdx - cy * qdy - cz * qdz
+        yz_ = cw * qdz + cx * qdy - cy * qdx + cz * qdw
+        if yw_ < 0:
+            yw_, yz_ = -yw_, -yz_
+        wc = min(1.0, max(-1.0, yw_))
+        zc = min(1.0, max(-1.0, yz_))
+        ew, ez = math.cos(self._yaw_w * math.acos(wc)), math.sin(self._yaw_w * math.asin(zc))
+        # q_d = qd_red * (ew, 0, 0, ez)
+        fw, fx, fy, fz = rw * ew - rz * ez, rx * ew + ry * ez, ry * ew - rx * ez, rw * ez + rz * ew
+        # qe = canonical(conj(q) * q_d)
+        ex = w * fx - x * fw - y * fz + z * fy
+        ey = w * fy + x * fz - y * fw - z * fx
+        ez_ = w * fz - x * fy + y * fx - z * fw
+        if w * fw + x * fx + y * fy + z * fz < 0:
+            ex, ey, ez_ = -ex, -ey, -ez_
+        p0, p1, p2 = self._p_t
+        r0, r1, r2 = 2.0 * ex * p0, 2.0 * ey * p1, 2.0 * ez_ * p2
         if yawspeed_ff_rad_s:
-            # world yaw axis in the body frame
-            rate_sp = rate_sp + quat_to_rot(q)[2, :] * yawspeed_ff_rad_s
-        return np.clip(rate_sp, -self._lim, self._lim)
+            # world yaw axis in the body frame: third row of R(q)
+            r0 += 2 * (x * z - w * y) * yawspeed_ff_rad_s
+            r1 += 2 * (y * z + w * x) * yawspeed_ff_rad_s
+            r2 += (1 - 2 * (x * x + y * y)) * yawspeed_ff_rad_s
+        l0, l1, l2 = self._lim_t
+        return np.array([min(l0, max(-l0, r0)), min(l1, max(-l1, r1)), min(l2, max(-l2, r2))])
 
 
 # ------------------------------------------------------------------------------ rate PID
@@ -137,34 +172,53 @@ class RateControl:
         self._p, self._i, self._d, self._ff = (np.array(v, float) for v in (gains.p, gains.i, gains.d, gains.ff))
         self._ilim = np.array(gains.int_limit_rad_s2, float)
         self.torque_limit_nm = float(torque_limit_nm)
+        self._p_t, self._i_t, self._d_t, self._ff_t, self._J_t, self._ilim_t = (
+            tuple(float(x) for x in v) for v in (self._p, self._i, self._d, self._ff, self._J, self._ilim))
         self.reset()
 
     def reset(self) -> None:
-        self._int = np.zeros(3)
-        self._prev_rate: np.ndarray | None = None
-        self._accel = np.zeros(3)
+        self._int_t = [0.0, 0.0, 0.0]
+        self._prev_rate: list[float] | None = None
+        self._accel_t = [0.0, 0.0, 0.0]
 
     def update(self, omega_flu_rad_s: np.ndarray, rate_sp_flu_rad_s: np.ndarray, dt_s: float,
                landed: bool = False) -> np.ndarray:
-        rate = np.asarray(omega_flu_rad_s, float)
+        # Per axis on Python floats (numpy's per-call cost on 3-vectors dominated the simulated
+        # loop); the arithmetic is the vector form's, axis by axis (tests compare them).
+        rate = [float(omega_flu_rad_s[0]), float(omega_flu_rad_s[1]), float(omega_flu_rad_s[2])]
+        sp = [float(rate_sp_flu_rad_s[0]), float(rate_sp_flu_rad_s[1]), float(rate_sp_flu_rad_s[2])]
+        acc = self._accel_t
         if self._prev_rate is not None and dt_s > 0:
-            raw = (rate - self._prev_rate) / dt_s
             a = dt_s / (dt_s + 1.0 / (2 * math.pi * self.gains.dterm_cutoff_hz))
-            self._accel = self._accel + a * (raw - self._accel)
+            prev = self._prev_rate
+            acc = [acc[i] + a * ((rate[i] - prev[i]) / dt_s - acc[i]) for i in range(3)]
+            self._accel_t = acc
         self._prev_rate = rate
-        err = np.asarray(rate_sp_flu_rad_s, float) - rate
-        alpha = self._p * err + self._int - self._d * self._accel + self._ff * np.asarray(rate_sp_flu_rad_s)
-        torque = self._J * alpha
         lim = self.torque_limit_nm
-        sat_pos, sat_neg = torque >= lim, torque <= -lim
-        if not landed:
-            e = np.where(sat_pos, np.minimum(err, 0.0), err)
-            e = np.where(sat_neg, np.maximum(e, 0.0), e)
-            i_factor = np.maximum(0.0, 1.0 - (e / math.radians(400.0)) ** 2)
-            new = self._int + i_factor * self._i * e * dt_s
-            if np.all(np.isfinite(new)):
-                self._int = np.clip(new, -self._ilim, self._ilim)
-        return np.clip(torque, -lim, lim)
+        P, I, D, FF, J, ilim, integ = self._p_t, self._i_t, self._d_t, self._ff_t, self._J_t, self._ilim_t, self._int_t
+        out = [0.0, 0.0, 0.0]
+        new = [0.0, 0.0, 0.0]
+        for i in range(3):
+            err = sp[i] - rate[i]
+            torque = J[i] * (P[i] * err + integ[i] - D[i] * acc[i] + FF[i] * sp[i])
+            if not landed:
+                e = min(err, 0.0) if torque >= lim else err
+                e = max(e, 0.0) if torque <= -lim else e
+                i_factor = max(0.0, 1.0 - (e / _I_FACTOR_RAD_S) ** 2)
+                new[i] = integ[i] + i_factor * I[i] * e * dt_s
+            out[i] = min(lim, max(-lim, torque))
+        if not landed and all(math.isfinite(v) for v in new):
+            self._int_t = [min(ilim[i], max(-ilim[i], new[i])) for i in range(3)]
+        return np.array(out)
+
+    @property
+    def _int(self) -> np.ndarray:
+        """The integrator state (angular acceleration, rad/s^2), per axis."""
+        return np.array(self._int_t)
+
+    @property
+    def _accel(self) -> np.ndarray:
+        return np.array(self._accel_t)
 
 
 @dataclass(frozen=True)

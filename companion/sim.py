@@ -27,6 +27,8 @@ the companion side the way the vehicle runs it::
                                  # FxSMC / CSMC take it as their nominal hover thrust m0 g0
       vo: {rate_hz: 60, latency_s: 0.045, pos_noise_m: 0.002, vel_noise_m_s: 0.01, phase_s: 0.0}
       px4_gains: {att_p: 1.1, rate_p: 0.8, rate_i: 1.0, rate_d: 1.2}   # x PX4's defaults (inner loop)
+      px4_rate_int_limit: 0.3    # MC_RR/PR/YR_INT_LIM: the rate integrators' limit as a fraction of the
+                                 # torque limit (default: RateGains.int_limit_rad_s2 times the inertia)
 
 With ``vo`` the position controller reads only VO samples: the true position and velocity taken
 every ``1 / rate_hz`` (from ``phase_s``), with Gaussian noise, delivered ``latency_s`` later; each
@@ -206,7 +208,8 @@ def load_tuned_config(base: str | pathlib.Path = BASE_CONFIG, overrides: dict[st
 # ------------------------------------------------------------------------- loop settings
 _VO_KEYS = {"rate_hz", "latency_s", "pos_noise_m", "vel_noise_m_s", "phase_s"}
 _GAIN_KEYS = ("att_p", "rate_p", "rate_i", "rate_d")
-_LOOP_KEYS = {"position_rate_hz", "attitude_rate_hz", "record_rate_hz", "hover_thrust_init", "vo", "px4_gains"}
+_LOOP_KEYS = {"position_rate_hz", "attitude_rate_hz", "record_rate_hz", "hover_thrust_init", "vo", "px4_gains",
+              "px4_rate_int_limit"}
 
 
 @dataclass(frozen=True)
@@ -231,6 +234,7 @@ class LoopSettings:
     hover_thrust_init: float | None = None
     vo: VoSettings | None = None
     px4_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # att_p, rate_p, rate_i, rate_d
+    px4_rate_int_limit: float | None = None
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> "LoopSettings":
@@ -272,7 +276,7 @@ class LoopSettings:
             gains = tuple(num(d, k, 0.1, 10.0, 1.0, f"{where}.px4_gains") for k in _GAIN_KEYS)
         return cls(num(data, "position_rate_hz", 1.0, 10000.0), num(data, "attitude_rate_hz", 1.0, 10000.0),
                    num(data, "record_rate_hz", 0.1, 10000.0), num(data, "hover_thrust_init", 0.0, 1e4),
-                   vo, gains)  # type: ignore[arg-type]
+                   vo, gains, num(data, "px4_rate_int_limit", 0.0, 1.0))  # type: ignore[arg-type]
 
 
 class _VoSampler:
@@ -363,9 +367,11 @@ class _Inner:
     """Inner loop: AttitudeTarget + state -> torques (N m) and the torques before clamping.
     The PX4-like loop is given the plant's bare inertia (its rate gains are tuned to the airframe,
     as a flying PX4 vehicle's are), PX4's default gains times ``gain_scale`` (att P, rate P, I, D)
-    and the plant's torque limit (PX4's normalised +-1)."""
+    and the plant's torque limit (PX4's normalised +-1); ``int_limit``: the rate integrators'
+    limit as a fraction of that torque limit (PX4's MC_*R_INT_LIM; None: RateGains' default)."""
 
-    def __init__(self, kind: str, config: ControllerConfig, plant_params, gain_scale=(1.0, 1.0, 1.0, 1.0)):
+    def __init__(self, kind: str, config: ControllerConfig, plant_params, gain_scale=(1.0, 1.0, 1.0, 1.0),
+                 int_limit: float | None = None):
         self.kind = kind
         if kind == "paper":
             self.att = AttitudeNeuralFxSMC(config)
@@ -374,6 +380,9 @@ class _Inner:
             ag, rg = AttitudeGains(), RateGains()
             ag = replace(ag, p_rad_s_per_rad=tuple(ka * v for v in ag.p_rad_s_per_rad))
             rg = replace(rg, p=tuple(kp * v for v in rg.p), i=tuple(ki * v for v in rg.i), d=tuple(kd * v for v in rg.d))
+            if int_limit is not None:
+                rg = replace(rg, int_limit_rad_s2=tuple(int_limit * plant_params.max_torque_nm / j
+                                                        for j in plant_params.inertia_kg_m2))
             self.loop = AttitudeLoop(plant_params.inertia_kg_m2, ag, rg, torque_limit_nm=float(plant_params.max_torque_nm))
         self.last_diag = None
 
@@ -421,7 +430,7 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
     sensor_every_step = sc.sensor != SensorSpec()  # its latency buffer needs every state
     vo = None if loop.vo is None else _VoSampler(loop.vo, np.random.default_rng([seed, 3]), plant.state.p_enu_m)
     pos_ctl = make_position_controller(options.controller, cfg, options.tuned, loop.hover_thrust_init)
-    inner = _Inner(inner_kind, cfg, plant.params, loop.px4_gains)
+    inner = _Inner(inner_kind, cfg, plant.params, loop.px4_gains, loop.px4_rate_int_limit)
     sub = getattr(pos_ctl, "subsystem", None)
     if not options.network:
         if sub is None:

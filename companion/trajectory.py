@@ -21,6 +21,9 @@ Types (``type:`` in the spec):
   Silvestre, RA-L 2023) could not be read here, so the standard spherical Clelia is used with
   r = 2 m, c = 1/4, period 20 s: in 40 s it climbs from the south pole to the north pole in two
   turns (peak horizontal speed r w = 0.63 m/s), a smooth 3-D curve like the paper's Fig 5-6.
+- ``sequence``: ``segments``, a list of trajectories of the types above, each with its own
+  ``duration_s``; each starts its own clock at 0 when the previous one ends, and the last one
+  goes on after its duration (e.g. take-off, holds, jumps, then a circle and a hold).
 - Any type accepts ``takeoff_s``: a ramped take-off (quintic, zero velocity and acceleration at
   both ends) from the vehicle's start position (given to :func:`from_spec`) to the trajectory's
   first point, after which the trajectory's own clock starts.
@@ -134,6 +137,25 @@ class Clelia:
 
 
 @dataclass(frozen=True)
+class Sequence:
+    """``segments`` (trajectory, duration_s) flown one after the other, each on its own clock."""
+
+    segments: tuple[tuple[Any, float], ...]
+
+    @property
+    def duration_s(self) -> float:
+        return sum(d for _, d in self.segments)
+
+    def reference(self, t_s: float) -> Reference:
+        t0 = 0.0
+        for traj, d in self.segments[:-1]:
+            if t_s < t0 + d:
+                return traj.reference(t_s - t0)
+            t0 += d
+        return self.segments[-1][0].reference(t_s - t0)
+
+
+@dataclass(frozen=True)
 class Takeoff:
     """Quintic ramp from ``start_enu_m`` to ``inner.reference(0)`` over ``takeoff_s``, then
     ``inner`` with its clock shifted by ``takeoff_s``."""
@@ -189,6 +211,7 @@ _KEYS = {
     "circle": {"center_enu_m", "radius_m", "period_s", "yaw_enu_rad"},
     "helix": {"center_enu_m", "radius_m", "period_s", "climb_m", "climb_s", "yaw_enu_rad"},
     "clelia": {"radius_m", "c", "period_s", "origin_enu_m", "yaw_enu_rad"},
+    "sequence": {"segments"},
 }
 
 
@@ -225,6 +248,21 @@ def from_spec(spec: Mapping[str, Any], start_enu_m: Sequence[float] = (0.0, 0.0,
                      _num(spec, "period_s", where, 10.0, 0.0, 3600, True), climb_m,
                      _num(spec, "climb_s", where, 30.0, 0.0, 3600, True) if kind == "helix" else 1.0,
                      _num(spec, "yaw_enu_rad", where, 0.0, -10, 10))
+    elif kind == "sequence":
+        segs = spec.get("segments")
+        if not isinstance(segs, list) or not segs:
+            raise _err(where, "segments", segs, "a non-empty list of trajectories, each with duration_s")
+        parts = []
+        for i, seg in enumerate(segs):
+            w = f"{where}.segments[{i}]"
+            if not isinstance(seg, Mapping):
+                raise ValueError(f"{w} = {seg!r}: must be a mapping with a 'type' and 'duration_s'")
+            if seg.get("type") in ("sequence", None) or "takeoff_s" in seg:
+                raise ValueError(f"{w}: type = {seg.get('type')!r}: a segment is one of "
+                                 f"{sorted(set(_KEYS) - {'sequence'})}, without takeoff_s")
+            d = _num(seg, "duration_s", w, None, 0.0, 3600, open_lo=True)
+            parts.append((from_spec({k: v for k, v in seg.items() if k != "duration_s"}, start_enu_m, w), d))
+        traj = Sequence(tuple(parts))
     else:
         traj = Clelia(_num(spec, "radius_m", where, 2.0, 0.0, 100, True), _num(spec, "c", where, 0.25, 0.0, 10, True),
                       _num(spec, "period_s", where, 20.0, 0.0, 3600, True),

@@ -326,19 +326,46 @@ class AttitudeThrustTarget:
 
 def body_z_to_attitude(body_z_enu: np.ndarray, yaw_enu_rad: float) -> np.ndarray:
     """ControlMath::bodyzToAttitude in ENU/FLU: the attitude with body z along ``body_z_enu``
-    and body x as close as possible to the heading ``yaw_enu_rad``."""
-    z = body_z_enu / np.linalg.norm(body_z_enu)
-    y_c = np.array([-math.sin(yaw_enu_rad), math.cos(yaw_enu_rad), 0.0])
-    x = np.cross(y_c, z)
-    if z[2] < 0:
-        x = -x  # upside-down: keep the heading meaningful (PX4 does the same)
-    n = np.linalg.norm(x)
+    and body x as close as possible to the heading ``yaw_enu_rad``. (Scalar arithmetic: the
+    vector form with np.cross and rot_to_quat cost 60 us; tests compare them.)"""
+    zx, zy, zz = float(body_z_enu[0]), float(body_z_enu[1]), float(body_z_enu[2])
+    n = math.sqrt(zx * zx + zy * zy + zz * zz)
+    zx, zy, zz = zx / n, zy / n, zz / n
+    ycx, ycy = -math.sin(yaw_enu_rad), math.cos(yaw_enu_rad)
+    # x = y_c x z (y_c has no z component)
+    xx, xy, xz = ycy * zz, -ycx * zz, ycx * zy - ycy * zx
+    if zz < 0:
+        xx, xy, xz = -xx, -xy, -xz  # upside-down: keep the heading meaningful (PX4 does the same)
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
     if n < 1e-6:
-        x = np.array([1.0, 0.0, 0.0])
+        xx, xy, xz = 1.0, 0.0, 0.0
     else:
-        x = x / n
-    y = np.cross(z, x)
-    return rot_to_quat(np.column_stack([x, y, z]))
+        xx, xy, xz = xx / n, xy / n, xz / n
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # y = z x x
+    # rot_to_quat of the matrix with columns x, y, z (Shepperd's method, same branches)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = xx, yx, zx, xy, yy, zy, xz, yz, zz
+    tr = r00 + r11 + r22
+    if tr > 0:
+        k = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * k, (r21 - r12) / k, (r02 - r20) / k, (r10 - r01) / k)
+    elif r00 > r11 and r00 > r22:
+        k = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        q = ((r21 - r12) / k, 0.25 * k, (r01 + r10) / k, (r02 + r20) / k)
+    elif r11 > r22:
+        k = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        q = ((r02 - r20) / k, (r01 + r10) / k, 0.25 * k, (r12 + r21) / k)
+    else:
+        k = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        q = ((r10 - r01) / k, (r02 + r20) / k, (r12 + r21) / k, 0.25 * k)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    f = (-1.0 if q[0] < 0 else 1.0) / n
+    return np.array([q[0] * f, q[1] * f, q[2] * f, q[3] * f])
+
+
+def _nan_to_zero(v) -> np.ndarray:
+    """``np.nan_to_num`` of a 3-vector, without its cost when every entry is finite."""
+    a = np.asarray(v, float)
+    return a if math.isfinite(a[0]) and math.isfinite(a[1]) and math.isfinite(a[2]) else np.nan_to_num(a)
 
 
 def _limit_tilt(body_z: np.ndarray, tilt_max_rad: float) -> np.ndarray:
@@ -393,11 +420,11 @@ class PositionControl:
             self.hte.update(self._last_thrust, float(a_meas[2]), dt_s)
         hover = self.hte.value
         p_sp = np.asarray(p_sp_enu_m, float)
-        v_ff = np.nan_to_num(np.zeros(3) if v_ff_enu_m_s is None else np.asarray(v_ff_enu_m_s, float))
-        a_ff = np.nan_to_num(np.zeros(3) if a_ff_enu_m_s2 is None else np.asarray(a_ff_enu_m_s2, float))
+        v_ff = np.zeros(3) if v_ff_enu_m_s is None else _nan_to_zero(v_ff_enu_m_s)
+        a_ff = np.zeros(3) if a_ff_enu_m_s2 is None else _nan_to_zero(a_ff_enu_m_s2)
 
         # _positionControl
-        vel_pos = np.nan_to_num((p_sp - p) * self._kp)
+        vel_pos = _nan_to_zero((p_sp - p) * self._kp)
         vel_sp = vel_pos + v_ff
         # horizontal limit prioritising the position term (ControlMath::constrainXY, simplified:
         # scale the feed-forward first, then the position part)
@@ -442,7 +469,7 @@ class PositionControl:
         thr[:2] = thr_xy
         if not landed:
             self._int = self._int + vel_err * self._ki * dt_s
-            self._int = np.nan_to_num(self._int)
+            self._int = _nan_to_zero(self._int)
 
         thrust = float(np.linalg.norm(thr))
         yaw_sp = yaw_enu_rad if yaw_sp_enu_rad is None or not math.isfinite(yaw_sp_enu_rad) else yaw_sp_enu_rad

@@ -1,12 +1,13 @@
 """Verdict of one simulated case: crash, divergence, sustained oscillation; hold and circle RMSE.
 
-Sustained amplitude (:func:`sustained_amplitude`) of a signal over a window: the window is cut
-into ``segments`` consecutive equal pieces (4 of 2.5 s for the 10 s window); from each piece its
-least-squares straight line is removed (what stays is the oscillation about the local mean
-attitude: the steady tilt into the wind, a payload's trim and slow drift go; a high-pass with its
-corner near 1 / 2.5 s), and its amplitude is half its peak-to-peak. The sustained amplitude is the
-*smallest* of the pieces' amplitudes: an oscillation counts only if it is present in every piece,
-so a gust's transient or ringing that dies out within the window does not, a limit cycle does.
+Sustained amplitude (:func:`sustained_amplitude`) of a signal over a window (10 s): the
+window's least-squares quadratic is removed (the steady tilt into the wind, a payload's trim and
+slow drift or settling go; a 0.5 Hz sine over 10 s keeps its amplitude to a few per cent, a
+straight line fitted per short piece would inflate it by up to 12 %), the rest is cut into
+``segments`` consecutive equal pieces (4 of 2.5 s), and each piece's amplitude is half its
+peak-to-peak. The sustained amplitude is the *smallest* of the pieces' amplitudes: an oscillation
+counts only if it is present in every piece, so a gust's transient or ringing that dies out
+within the window does not, a limit cycle does.
 
 A case fails for a controller (``reason``) when the run stopped early (``diverged``: position
 error above :data:`DIVERGENCE_M`; ``crash: tilt`` above 60 deg; ``crash: ground``: on the ground
@@ -40,14 +41,9 @@ def sustained_amplitude(x: np.ndarray, segments: int = OSC_SEGMENTS) -> float:
     n = len(x) // segments
     if n < 3:
         raise ValueError(f"sustained_amplitude: {len(x)} samples for {segments} segments (need >= 3 each)")
-    amps = []
-    for i in range(segments):
-        seg = x[i * n:(i + 1) * n]
-        k = np.arange(n, dtype=float)
-        slope, icpt = np.polyfit(k, seg, 1)
-        r = seg - (slope * k + icpt)
-        amps.append(0.5 * float(r.max() - r.min()))
-    return min(amps)
+    k = np.linspace(-1.0, 1.0, len(x))
+    r = x - np.polyval(np.polyfit(k, x, 2), k)
+    return min(0.5 * float(np.ptp(r[i * n:(i + 1) * n])) for i in range(segments))
 
 
 def _mask(t: np.ndarray, t0: float, t1: float) -> np.ndarray:

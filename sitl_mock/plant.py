@@ -240,6 +240,10 @@ class Wrench:
     alpha_flu_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+#: What a hook returns when it adds nothing this step (shared, immutable; the plant skips it).
+NO_WRENCH = Wrench()
+
+
 class Disturbance(Protocol):
     def __call__(self, state: PlantState, dt_s: float) -> Wrench: ...
 
@@ -363,6 +367,8 @@ class Plant:
             st = self.state
             for hook in self._hooks:
                 w = hook(st, dt)
+                if w is NO_WRENCH:
+                    continue
                 fx += w.force_enu_n[0]; fy += w.force_enu_n[1]; fz += w.force_enu_n[2]  # noqa: E702
                 tx += w.torque_flu_nm[0]; ty += w.torque_flu_nm[1]; tz += w.torque_flu_nm[2]  # noqa: E702
                 ax += w.accel_enu_m_s2[0]; ay += w.accel_enu_m_s2[1]; az += w.accel_enu_m_s2[2]  # noqa: E702
@@ -373,7 +379,7 @@ class Plant:
             tq[0] + tx, tq[1] + ty, tq[2] + tz,
             ax + fx / m, ay + fy / m, az + fz / m,
             bx, by, bz,
-            P.residual_rotor_speed_rad_s(th, tq) * P.rotor_inertia_kg_m2,
+            self._residual_rotor_speed(th, tq) * P.rotor_inertia_kg_m2 if P.rotor_inertia_kg_m2 else 0.0,
         )
         x0 = self._x
         if self._on_ground and not self._lifts_off(x0, ctx):
@@ -387,6 +393,19 @@ class Plant:
         return self.state
 
     # ---------------------------------------------------------------- internals
+    def _residual_rotor_speed(self, th: float, tq) -> float:
+        """PlantParams.residual_rotor_speed_rad_s with the same arithmetic, inlined (per step)."""
+        P = self.params
+        a = 0.25 * th
+        b = 0.25 * tq[0] / (P.arm_length_m * SQRT1_2)
+        c = 0.25 * tq[1] / (P.arm_length_m * SQRT1_2)
+        d = 0.25 * tq[2] / P.drag_to_thrust_m
+        kf = P.k_f
+        sq = math.sqrt
+        w1, w2 = sq(max(0.0, a - b - c + d) / kf), sq(max(0.0, a + b + c + d) / kf)
+        w3, w4 = sq(max(0.0, a + b - c - d) / kf), sq(max(0.0, a - b + c - d) / kf)
+        return w4 + w3 - w2 - w1
+
     def _rk4(self, x, ctx, dt):
         f = self._deriv
         k1 = f(x, ctx)

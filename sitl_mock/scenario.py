@@ -49,7 +49,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from companion.frames import quat_from_euler, quat_mul, quat_to_rot
-from sitl_mock.plant import Plant, PlantParams, PlantState, Wrench, make_plant
+from sitl_mock.plant import NO_WRENCH, Plant, PlantParams, PlantState, Wrench, make_plant
 
 SCENARIO_DIR = pathlib.Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 
@@ -446,7 +446,7 @@ class WindDisturbance:
         v = state.v_enu_m_s
         k = self.spec.drag_n_s_m
         if w == (0.0, 0.0, 0.0) and k == 0.0:
-            return Wrench()
+            return NO_WRENCH
         return Wrench(force_enu_n=(k * (w[0] - v[0]), k * (w[1] - v[1]), k * (w[2] - v[2])))
 
 
@@ -463,7 +463,7 @@ class PayloadSchedule:
             self.plant.attach_payload(s.mass_kg, s.offset_flu_m, s.name)
         elif not active and s.name in self.plant.payloads:
             self.plant.release_payload(s.name)
-        return Wrench()
+        return NO_WRENCH
 
 
 class SloshDisturbance:

@@ -29,6 +29,8 @@ the companion side the way the vehicle runs it::
       px4_gains: {att_p: 1.1, rate_p: 0.8, rate_i: 1.0, rate_d: 1.2}   # x PX4's defaults (inner loop)
       px4_rate_int_limit: 0.3    # MC_RR/PR/YR_INT_LIM: the rate integrators' limit as a fraction of the
                                  # torque limit (default: RateGains.int_limit_rad_s2 times the inertia)
+      merge_plant_steps: true    # one RK4 step of 2 dt_s where nothing reads or changes the state at the
+                                 # step between (no controller, VO sample or record): ~1/3 fewer steps
 
 With ``vo`` the position controller reads only VO samples: the true position and velocity taken
 every ``1 / rate_hz`` (from ``phase_s``), with Gaussian noise, delivered ``latency_s`` later; each
@@ -209,7 +211,7 @@ def load_tuned_config(base: str | pathlib.Path = BASE_CONFIG, overrides: dict[st
 _VO_KEYS = {"rate_hz", "latency_s", "pos_noise_m", "vel_noise_m_s", "phase_s"}
 _GAIN_KEYS = ("att_p", "rate_p", "rate_i", "rate_d")
 _LOOP_KEYS = {"position_rate_hz", "attitude_rate_hz", "record_rate_hz", "hover_thrust_init", "vo", "px4_gains",
-              "px4_rate_int_limit"}
+              "px4_rate_int_limit", "merge_plant_steps"}
 
 
 @dataclass(frozen=True)
@@ -235,6 +237,7 @@ class LoopSettings:
     vo: VoSettings | None = None
     px4_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # att_p, rate_p, rate_i, rate_d
     px4_rate_int_limit: float | None = None
+    merge_plant_steps: bool = False
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> "LoopSettings":
@@ -274,9 +277,12 @@ class LoopSettings:
         if data.get("px4_gains") is not None:
             d = mapping("px4_gains", _GAIN_KEYS)
             gains = tuple(num(d, k, 0.1, 10.0, 1.0, f"{where}.px4_gains") for k in _GAIN_KEYS)
+        merge = data.get("merge_plant_steps", False)
+        if not isinstance(merge, bool):
+            raise ValueError(f"{where}.merge_plant_steps = {merge!r}: must be true or false")
         return cls(num(data, "position_rate_hz", 1.0, 10000.0), num(data, "attitude_rate_hz", 1.0, 10000.0),
                    num(data, "record_rate_hz", 0.1, 10000.0), num(data, "hover_thrust_init", 0.0, 1e4),
-                   vo, gains, num(data, "px4_rate_int_limit", 0.0, 1.0))  # type: ignore[arg-type]
+                   vo, gains, num(data, "px4_rate_int_limit", 0.0, 1.0), merge)  # type: ignore[arg-type]
 
 
 class _VoSampler:
@@ -459,7 +465,12 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
     k_rec = 0
     last_progress = t_wall
     obs = None
+    merge = loop.merge_plant_steps and not sensor_every_step
+    merged = False
     for k in range(n_steps + 1):
+        if merged:  # the previous plant step covered this grid step too
+            merged = False
+            continue
         t = k * dt
         do_pos, do_att, do_rec = k % pos_every == 0, k % att_every == 0, k % rec_every == 0
         st = plant.state if (sensor_every_step or do_pos or do_att or do_rec or (vo is not None and vo.due(t))) else None
@@ -509,7 +520,13 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
             k_rec += 1
         if k == n_steps:
             break
-        plant.step(thrust_n, torque)
+        k1 = k + 1
+        if (merge and k1 < n_steps and k1 % pos_every and k1 % att_every and k1 % rec_every
+                and (vo is None or not vo.due(k1 * dt))):
+            plant.step(thrust_n, torque, 2 * dt)
+            merged = True
+        else:
+            plant.step(thrust_n, torque)
         if do_pos:
             p_now = plant.state.p_enu_m
             if options.stop_on_divergence and (not np.all(np.isfinite(p_now))

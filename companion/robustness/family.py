@@ -176,6 +176,7 @@ def case_scenario(seed: int, index: int, params: CaseParams | None = None) -> di
                    "phase_s": c.vo_phase_s},
             "px4_gains": {"att_p": c.att_p, "rate_p": c.rate_p, "rate_i": c.rate_i, "rate_d": c.rate_d},
             "px4_rate_int_limit": 0.3,
+            "merge_plant_steps": True,
         },
     }
     if c.payload_fraction > 0:

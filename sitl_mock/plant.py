@@ -284,6 +284,7 @@ class Plant:
         self._mass = self.params.mass_kg
         self._inertia = tuple(self.params.inertia_kg_m2)
         self._payload_torque_coeff = (0.0, 0.0, 0.0)  # sum m_p * r_p (kg m), body
+        self._update_mass_properties()
         self.last_thrust_n = 0.0
         self.last_torque_flu_nm = np.zeros(3)
         self.last_touchdown_speed_m_s = 0.0
@@ -454,6 +455,8 @@ class Plant:
         self._mass = m
         self._inertia = (jx, jy, jz)
         self._payload_torque_coeff = (cx, cy, cz)
+        # what RigidBodyPlant._deriv reads, in one tuple (4 calls per step: attribute look-ups add up)
+        self._deriv_consts = (m, P.gravity_m_s2, *P.drag_xyz_n_s_m, jx, jy, jz, *P.drag_pqr_nm_s_rad, cx, cy, cz)
 
     # subclass hooks
     def _deriv(self, x, ctx):  # pragma: no cover - abstract
@@ -506,10 +509,7 @@ class RigidBodyPlant(Plant):
     def _deriv(self, x, ctx):
         _, _, _, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = x
         th, tx, ty, tz, ax, ay, az, bx, by, bz, h_r = ctx
-        P = self.params
-        m = self._mass
-        g = P.gravity_m_s2
-        dx, dy, dz = P.drag_xyz_n_s_m
+        m, g, dx, dy, dz, jx, jy, jz, rx, ry, rz, cx, cy, cz = self._deriv_consts
         # body z axis in the world: third column of R(q)
         zx = 2.0 * (qx * qz + qw * qy)
         zy = 2.0 * (qy * qz - qw * qx)
@@ -523,10 +523,7 @@ class RigidBodyPlant(Plant):
         dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
         dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
-        jx, jy, jz = self._inertia
-        rx, ry, rz = P.drag_pqr_nm_s_rad
         # payload weight at its offset: torque = sum m_p r_p x (R^T (0, 0, -g))
-        cx, cy, cz = self._payload_torque_coeff
         if cx or cy or cz:
             # gravity in the body: R^T (0, 0, -g) = -g * (third row of R)
             gbx, gby, gbz = -2.0 * g * (qx * qz - qw * qy), -2.0 * g * (qy * qz + qw * qx), -g * zz

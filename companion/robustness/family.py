@@ -31,9 +31,10 @@ Ranges (uniform unless stated; docs/simulation.md "Robustness sweep"):
   so a speed of F / 0.35), gusts along it of 25-50 % of the speed, 1-2.5 s long, every 3-8 s
   on average.
 
-Mission (:data:`MISSION`): a 3 s take-off ramp to (0, 0, 1) m, holds of 5 s at (0, 0, 1), and after
-three 0.5 m jumps (x, y, then z), a circle (r 0.9 m, period 10 s, one lap) from the last
-point and a 12 s hold there; 45 s in all.
+Mission (:data:`MISSION`): a 3 s take-off ramp to (0, 0, 1) m, holds of 5 s at (0, 0, 1) and
+after the jumps of 0.5 m in x and in y, a 12 s hold after the third jump (0.5 m up; the
+oscillation check's 10 s window is its end), then a circle (r 0.9 m, period 10 s, one lap) from
+that point; 40 s in all.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ LOADED_HOVER_MAX = 0.8
 WIND_DRAG_N_S_M = 0.35
 TAKEOFF_S = 3.0
 HOLD_S = 5.0
-FINAL_HOLD_S = 12.0
+LONG_HOLD_S = 12.0  # the hold after the third jump: the oscillation check's window is its last 10 s
 CIRCLE_R_M, CIRCLE_PERIOD_S = 0.9, 10.0
 POINTS_ENU_M = ((0.0, 0.0, 1.0), (0.5, 0.0, 1.0), (0.5, 0.5, 1.0), (0.5, 0.5, 1.5))
 DT_S = 0.002  # plant step: 1 ms and 2 ms agree (docs/simulation.md)
@@ -70,18 +71,16 @@ class Window:
 def _mission():
     t, windows, segments = TAKEOFF_S, [], []
     for i, p in enumerate(POINTS_ENU_M):
-        segments.append({"type": "setpoint", "p_enu_m": list(p), "duration_s": HOLD_S})
-        windows.append(Window("payload-hold" if i == 0 else "hold", t, t + HOLD_S))
-        t += HOLD_S
+        d = LONG_HOLD_S if i == len(POINTS_ENU_M) - 1 else HOLD_S
+        segments.append({"type": "setpoint", "p_enu_m": list(p), "duration_s": d})
+        windows.append(Window("payload-hold" if i == 0 else "hold", t, t + d))
+        t += d
     last = POINTS_ENU_M[-1]
     centre = [last[0] - CIRCLE_R_M, last[1], last[2]]  # the circle starts at centre + (r, 0, 0) = last point
     segments.append({"type": "circle", "center_enu_m": centre, "radius_m": CIRCLE_R_M, "period_s": CIRCLE_PERIOD_S,
                      "duration_s": CIRCLE_PERIOD_S})
     windows.append(Window("circle", t, t + CIRCLE_PERIOD_S))
     t += CIRCLE_PERIOD_S
-    segments.append({"type": "setpoint", "p_enu_m": list(last), "duration_s": FINAL_HOLD_S})
-    windows.append(Window("hold", t, t + FINAL_HOLD_S))
-    t += FINAL_HOLD_S
     return {"type": "sequence", "takeoff_s": TAKEOFF_S, "segments": segments}, tuple(windows), t
 
 

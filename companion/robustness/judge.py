@@ -12,7 +12,8 @@ within the window does not, a limit cycle does.
 A case fails for a controller (``reason``) when the run stopped early (``diverged``: position
 error above :data:`DIVERGENCE_M`; ``crash: tilt`` above 60 deg; ``crash: ground``: on the ground
 after the take-off ramp + 1 s; ``crash: nan``: a non-finite command), or with ``oscillation``:
-the roll or pitch sustained amplitude over the last 10 s of the final hold above
+the roll or pitch sustained amplitude over the last 10 s of the long hold (the last hold, 12 s,
+after the third jump) above
 :data:`OSCILLATION_DEG`. Hold RMSE: |p - p_ref| over the last 2 s of every hold after the
 first (the payload arrives in the first: its lurch is in ``max_err_m``), pooled;
 circle RMSE: over the circle after its first 2 s (the reference starts moving at 0.57 m/s from a
@@ -54,7 +55,7 @@ def judge(t_s: np.ndarray, p_enu_m: np.ndarray, p_ref_enu_m: np.ndarray, euler_r
           windows: tuple[Window, ...] = WINDOWS) -> dict:
     """Verdict of one run from its trace (true state). Returns ``reason`` (None: success),
     ``hold_rmse_m``, ``circle_rmse_m`` (None if the run stopped early), ``osc_deg`` (roll/pitch
-    sustained amplitude over the last 10 s of the final hold, deg; None if stopped early) and
+    sustained amplitude over the last 10 s of the last hold, deg; None if stopped early) and
     ``max_err_m`` (after the take-off)."""
     t_end = windows[-1].t1_s
     err = np.linalg.norm(p_enu_m - p_ref_enu_m, axis=1)
@@ -71,7 +72,7 @@ def judge(t_s: np.ndarray, p_enu_m: np.ndarray, p_ref_enu_m: np.ndarray, euler_r
             holds |= _mask(t_s, w.t1_s - HOLD_TAIL_S, w.t1_s)
         elif w.kind == "circle":
             circle |= _mask(t_s, w.t0_s + CIRCLE_SKIP_S, w.t1_s)
-    final = windows[-1]
+    final = [w for w in windows if w.kind == "hold"][-1]
     m = _mask(t_s, final.t1_s - OSC_WINDOW_S, final.t1_s)
     osc = max(sustained_amplitude(euler_rad[m, 0]), sustained_amplitude(euler_rad[m, 1]))
     out["hold_rmse_m"] = round(float(math.sqrt(np.mean(err[holds] ** 2))), 5)

@@ -51,7 +51,7 @@ def test_detector_ignores_transients_that_do_not_last():
 
 
 def test_judge_flags_oscillation_only_in_the_final_hold_window():
-    """judge(): a 7 deg roll oscillation in the last 10 s of the final hold fails the case; the
+    """judge(): a 7 deg roll oscillation in the last 10 s of the long hold fails the case; the
     same oscillation ending before that window does not. RMSEs come from the hold tails after the
     payload hold and from the circle after its first 2 s (errors elsewhere do not count)."""
     t = np.arange(0, family.DURATION_S + 1e-9, 1 / FS_HZ)
@@ -61,7 +61,8 @@ def test_judge_flags_oscillation_only_in_the_final_hold_window():
     p[(t >= payload_hold.t0_s) & (t < payload_hold.t1_s)] += 0.5
     p[(t >= circle.t0_s) & (t < circle.t0_s + judge.CIRCLE_SKIP_S)] += 0.3
     eu = np.zeros((t.size, 3))
-    final = family.WINDOWS[-1]
+    final = [w for w in family.WINDOWS if w.kind == "hold"][-1]
+    assert final.t1_s - final.t0_s == family.LONG_HOLD_S
     late = t >= final.t1_s - judge.OSC_WINDOW_S
     eu[late, 0] = 7 * DEG * np.sin(2 * math.pi * 0.8 * t[late])
     v = judge.judge(t, p, p_ref, eu, "")
@@ -95,8 +96,8 @@ def test_case_is_a_pure_function_of_seed_and_index_and_stays_in_range():
 
 
 def test_mission_sequence_and_loop_settings():
-    """The mission: take-off to (0, 0, 1), 0.5 m jumps, a circle from the last point, a final
-    hold; bad loop settings name the key."""
+    """The mission: take-off to (0, 0, 1), 0.5 m jumps, the long hold, a circle from the last
+    point; bad loop settings name the key."""
     traj = from_spec(family.MISSION)
     assert np.allclose(traj.reference(family.TAKEOFF_S).p_enu_m, [0, 0, 1])
     circle = [w for w in family.WINDOWS if w.kind == "circle"][0]

@@ -99,7 +99,8 @@ class SimOptions:
     seed: int | None = None
     stop_on_divergence: bool = True
     divergence_m: float = 100.0  # |p - p_ref| beyond which the run is stopped as diverged
-    stop_on_crash: bool = False  # stop at a crash: tilt > crash_tilt_deg, or the ground after the take-off
+    stop_on_crash: bool = False  # stop at a crash: tilt > crash_tilt_deg, ground contact after the take-off
+    # ramp + 1 s (after a lift-off: "crash: ground"; never airborne: "no take-off"), a non-finite command
     crash_tilt_deg: float = 60.0
 
 
@@ -152,7 +153,7 @@ class SimMetrics:
     hover_thrust_final: float
     nonfinite_commands: int
     diverged: bool
-    stopped: str = ""  # why the run ended early: "", "diverged", "crash: tilt", "crash: ground", "crash: nan"
+    stopped: str = ""  # why it ended early: "", "diverged", "crash: tilt", "crash: ground", "crash: nan", "no take-off"
 
 
 @dataclass(frozen=True)
@@ -466,6 +467,7 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
     last_progress = t_wall
     obs = None
     merge = loop.merge_plant_steps and not sensor_every_step
+    was_airborne = False
     merged = False
     for k in range(n_steps + 1):
         if merged:  # the previous plant step covered this grid step too
@@ -534,7 +536,8 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
                 diverged, stopped = True, "diverged"
                 break
             if options.stop_on_crash:
-                stopped = _crash(plant, t, airborne_from, crash_cos, nonfinite)
+                was_airborne = was_airborne or not plant.on_ground
+                stopped = _crash(plant, t, airborne_from, crash_cos, nonfinite, was_airborne)
                 if stopped:
                     break
         if progress and k % 1000 == 0 and time.perf_counter() - last_progress > 2.0:
@@ -554,7 +557,7 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
                      sim_t / wall if wall > 0 else math.inf, metrics, trace)
 
 
-def _crash(plant, t_s: float, airborne_from_s: float, crash_cos: float, nonfinite: int) -> str:
+def _crash(plant, t_s: float, airborne_from_s: float, crash_cos: float, nonfinite: int, was_airborne: bool) -> str:
     """The crash checks of ``SimOptions.stop_on_crash``: "" or the reason."""
     if nonfinite:
         return "crash: nan"
@@ -562,7 +565,7 @@ def _crash(plant, t_s: float, airborne_from_s: float, crash_cos: float, nonfinit
     if 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]) < crash_cos:  # cos(tilt): body z . world z
         return "crash: tilt"
     if t_s >= airborne_from_s and plant.on_ground:
-        return "crash: ground"
+        return "crash: ground" if was_airborne else "no take-off"
     return ""
 
 

@@ -10,8 +10,9 @@ counts only if it is present in every piece, so a gust's transient or ringing th
 within the window does not, a limit cycle does.
 
 A case fails for a controller (``reason``) when the run stopped early (``diverged``: position
-error above :data:`DIVERGENCE_M`; ``crash: tilt`` above 60 deg; ``crash: ground``: on the ground
-after the take-off ramp + 1 s; ``crash: nan``: a non-finite command), or with ``oscillation``:
+error above :data:`DIVERGENCE_M`; ``crash: tilt`` above 60 deg; ``crash: ground``: back on the
+ground after the take-off ramp + 1 s; ``no take-off``: still on the ground then; ``crash: nan``: a
+non-finite command), or with ``oscillation``:
 the roll or pitch sustained amplitude over the last 10 s of the long hold (the last hold, 12 s,
 after the third jump) above
 :data:`OSCILLATION_DEG`. Hold RMSE: |p - p_ref| over the last 2 s of every hold after the

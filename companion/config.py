@@ -16,8 +16,24 @@ eq 12), ``m [3]`` (exponent gain of chi), ``alpha, beta`` (chi, eq 6 form), ``rh
 varsigma`` (update laws, eq 19/22; per axis, a number is broadcast: the paper's scalar rho is the
 special case), ``xi_floor`` (documented deviation: floor on Xi inside the
 update law only, 0 = the paper's law) and ``rbf`` (``neurons, width, weight_init,
-centre_half_range, seed, input_scale: {e, e_dot, ref}``). Units of the gains follow the output
-unit (newtons or normalized thrust for position; N m for attitude).
+centre_half_range, seed, input_scale: {e, e_dot, ref}``).
+
+Units of the gains (``gain_unit``, position subsystem only):
+
+- ``output`` (default, the paper's): Lambda, 1/rho1, 1/rho2 and the network's weights are in the
+  output unit (newtons or normalized thrust for position; N m for attitude). configs/sim.yaml.
+- ``acceleration``: Lambda is (m/s^2) per metre of S and 1/rho1, 1/rho2 are stated in m/s^2, so
+  the linearised loop is the same on every airframe; the controller converts them to the output
+  unit with ``m_hat = hover_hat / g`` (companion/control/neural_fxsmc.py, docs/paper.md "Gains in
+  physical units"). ``hover_thrust_range: [lo, hi]`` (output unit) clamps ``hover_hat``.
+
+``hover_thrust_range`` (position, output unit; default ``[0.1, 0.6] * output.thrust_max``) is also
+the range of airframes the validation checks the linearised loop on in the ``output`` unit.
+
+Validation follows the stability proof (Appendix B with eq (19) substituted, docs/paper.md
+"Validation"): Lambda > 0, rho1, rho2 > 0, varsigma > 0, K1, K2 > 0, 1 < r2 < r1 < 2,
+m > 1/tanh(1), alpha, beta > 1; plus Routh-Hurwitz of the linearised position loop
+(companion.control.margins.routh_hurwitz) at its stated operating point.
 """
 
 from __future__ import annotations
@@ -32,6 +48,9 @@ import yaml
 
 TANH1_INV = 1.0 / math.tanh(1.0)
 THRUST_UNITS = ("newton", "normalized")
+GAIN_UNITS = ("output", "acceleration")
+#: default hover_thrust_range as fractions of output.thrust_max
+HOVER_RANGE_DEFAULT_FRAC = (0.1, 0.6)
 
 
 class ConfigError(ValueError):
@@ -150,9 +169,13 @@ class SubsystemParams:
 
     Per-axis vectors are tuples of 3, except ``rho1`` / ``rho2``: read-only (3,) arrays, so that
     ``dt / rho`` works per axis (a scalar in YAML is broadcast; the paper's rho is a scalar).
-    ``lam`` is the diagonal of Lambda (k3 of eq 12, > 0.5),
+    ``lam`` is the diagonal of Lambda (k3 of eq 12; > 0, what Appendix B needs),
     ``m`` the chi exponent gain (> 1/tanh(1)), ``xi_floor`` >= 0 a floor on Xi used inside the
     update laws only (0 reproduces eq 19/22 exactly; see docs/paper.md, "stall at rest").
+    ``gain_unit``: ``"output"`` (Lambda, 1/rho in the output unit, the paper's) or
+    ``"acceleration"`` (Lambda in (m/s^2)/m, 1/rho in m/s^2 units, converted inside the controller
+    by m_hat = hover_hat / g). ``hover_thrust_range``: (lo, hi) of the hover thrust in the output
+    unit (clamp of hover_hat; the airframes the validation covers), None for attitude.
     """
 
     k1: tuple[float, float, float]
@@ -168,6 +191,9 @@ class SubsystemParams:
     varsigma: float
     xi_floor: float
     rbf: RbfParams
+    gain_unit: str = "output"
+    hover_thrust_range: tuple[float, float] | None = None
+    accel_feedforward: bool = False
 
 
 @dataclass(frozen=True)
@@ -197,7 +223,8 @@ class ControllerConfig:
 # ----------------------------------------------------------------------------- parsing
 
 _RBF_KEYS = ("neurons", "width", "weight_init", "centre_half_range", "seed", "input_scale")
-_SUB_KEYS = ("k1", "k2", "r1", "r2", "lambda", "m", "alpha", "beta", "rho1", "rho2", "varsigma", "xi_floor", "rbf")
+_SUB_KEYS = ("k1", "k2", "r1", "r2", "lambda", "m", "alpha", "beta", "rho1", "rho2", "varsigma", "xi_floor", "rbf",
+             "gain_unit", "hover_thrust_range", "accel_feedforward")
 _OUT_KEYS = ("thrust_unit", "thrust_min", "thrust_max", "tilt_max_deg", "torque_max_nm")
 
 
@@ -221,30 +248,76 @@ def parse_rbf(key: str, raw: Any) -> RbfParams:
     )
 
 
-def parse_subsystem(key: str, raw: Any) -> SubsystemParams:
-    """Validate one subsystem against the paper's constraints: 1 < r2 < r1 < 2, K1, K2 > 0,
-    Lambda > 0.5 (k3 of eq 12), m > 1/tanh(1) (eq 6), alpha, beta > 1, rho1, rho2 > 0,
-    varsigma >= 0, xi_floor >= 0."""
+def parse_subsystem(key: str, raw: Any, thrust_max: float | None = None) -> SubsystemParams:
+    """Validate one subsystem against the conditions of the stability proof (Appendix B, eq (19)
+    substituted; docs/paper.md "Validation"): 1 < r2 < r1 < 2, K1, K2 > 0, Lambda > 0 (positive
+    definite; the paper's k3 > 0.5 is not needed, the 1/2 belongs to the leak term),
+    m > 1/tanh(1) (eq 6), alpha, beta > 1, rho1, rho2 > 0, varsigma > 0 (the leak bounds W_hat),
+    xi_floor >= 0. ``thrust_max`` (output unit) given: a position subsystem (``gain_unit``,
+    ``hover_thrust_range`` allowed). The loop's Routh-Hurwitz check is in parse_controller_config."""
     d = require_mapping(key, raw, _SUB_KEYS)
     g = lambda name: require_key(key, d, name)  # noqa: E731
     r2 = require_range(f"{key}.r2", g("r2"), 1.0, 2.0, lo_open=True, hi_open=True, allowed="1 < r2 < r1 < 2")
     r1 = require_range(f"{key}.r1", g("r1"), r2, 2.0, lo_open=True, hi_open=True, allowed=f"1 < r2 < r1 < 2 (r2 = {r2:g})")
     pos = lambda k, x: require_positive(k, x)  # noqa: E731
+    unit, hover_range, ff = "output", None, False
+    if thrust_max is None:
+        for name in ("gain_unit", "hover_thrust_range", "accel_feedforward"):
+            if name in d:
+                raise ConfigError(f"{key}.{name}", d[name], "only in the position subsystem (the hover thrust scales it)")
+    else:
+        unit = require_choice(f"{key}.gain_unit", d.get("gain_unit", "output"), GAIN_UNITS)
+        default = [f * thrust_max for f in HOVER_RANGE_DEFAULT_FRAC]
+        hr = d.get("hover_thrust_range", default)
+        if not isinstance(hr, (list, tuple)) or len(hr) != 2:
+            raise ConfigError(f"{key}.hover_thrust_range", hr, "a list [lo, hi] in the output unit")
+        lo = require_range(f"{key}.hover_thrust_range[0]", hr[0], 0.0, thrust_max, lo_open=True, hi_open=True,
+                           allowed=f"0 < lo < hi < output.thrust_max = {thrust_max:g}")
+        hi = require_range(f"{key}.hover_thrust_range[1]", hr[1], lo, thrust_max, lo_open=True,
+                           allowed=f"lo = {lo:g} < hi <= output.thrust_max = {thrust_max:g}")
+        hover_range = (lo, hi)
+        ff = d.get("accel_feedforward", False)
+        if not isinstance(ff, bool) or (ff and unit != "acceleration"):
+            raise ConfigError(f"{key}.accel_feedforward", ff, "true or false; true needs gain_unit: acceleration "
+                              "(the feed-forward m_hat a_ref is scaled by the learned hover thrust)")
     return SubsystemParams(
         k1=require_vector(f"{key}.k1", g("k1"), check=pos),
         k2=require_vector(f"{key}.k2", g("k2"), check=pos),
         r1=r1,
         r2=r2,
-        lam=require_vector(f"{key}.lambda", g("lambda"), check=lambda k, x: require_range(k, x, 0.5, None, lo_open=True, allowed="> 0.5 (k3 of eq 12)")),
+        lam=require_vector(f"{key}.lambda", g("lambda"), check=lambda k, x: require_range(k, x, 0.0, None, lo_open=True, allowed="> 0 (Lambda positive definite, Appendix B)")),
         m=require_vector(f"{key}.m", g("m"), check=lambda k, x: require_range(k, x, TANH1_INV, None, lo_open=True, allowed=f"> 1/tanh(1) = {TANH1_INV:.4f}")),
         alpha=require_range(f"{key}.alpha", g("alpha"), 1.0, None, lo_open=True, allowed="> 1 (alpha >> 1, eq 6)"),
         beta=require_range(f"{key}.beta", g("beta"), 1.0, None, lo_open=True, allowed="> 1 (beta >> 1, eq 6)"),
         rho1=_read_only(require_vector(f"{key}.rho1", g("rho1"), check=pos)),
         rho2=_read_only(require_vector(f"{key}.rho2", g("rho2"), check=pos)),
-        varsigma=require_range(f"{key}.varsigma", g("varsigma"), 0.0, None, allowed=">= 0"),
+        varsigma=require_range(f"{key}.varsigma", g("varsigma"), 0.0, None, lo_open=True, allowed="> 0 (the leak of eq 19 bounds W_hat, Appendix B)"),
         xi_floor=require_range(f"{key}.xi_floor", d.get("xi_floor", 0.0), 0.0, None, allowed=">= 0"),
         rbf=parse_rbf(f"{key}.rbf", g("rbf")),
+        gain_unit=unit,
+        hover_thrust_range=hover_range,
+        accel_feedforward=ff,
     )
+
+
+def check_position_loop(p: SubsystemParams, key: str = "position") -> None:
+    """Routh-Hurwitz of the linearised position loop (companion.control.margins.routh_hurwitz) on
+    every axis, at the operating point of ``margins.OPERATING_POINT``, for the heaviest airframe
+    the config covers: m = hover_thrust_range[1] / g in the ``output`` unit, m = 1 in
+    ``acceleration`` (the controller scales by m_hat). Raises ConfigError naming the key."""
+    from companion.control import margins  # noqa: PLC0415 (numpy only; avoids a cycle at import)
+
+    m = 1.0 if p.gain_unit == "acceleration" else p.hover_thrust_range[1] / margins.G_M_S2
+    where = ("in (m/s^2)/m: m = 1" if p.gain_unit == "acceleration"
+             else f"m = hover_thrust_range[1] / g = {m:.4g} output unit per m/s^2")
+    for i in range(3):
+        lin = margins.linearise(p.k1[i], p.k2[i], p.r1, p.r2, p.lam[i], float(p.rho2[i]), p.xi_floor)
+        ok, why = margins.routh_hurwitz(m, lin)
+        if not ok:
+            raise ConfigError(f"{key}.lambda[{i}]", p.lam[i],
+                              f"a linearised loop m s^3 + Lambda K2' s^2 + (Lambda c1 + Ki K2') s + Ki c1 that is "
+                              f"Routh-Hurwitz stable ({why}; {where}; {margins.OPERATING_POINT_TEXT}); "
+                              f"raise Lambda or K2, or rho2")
 
 
 def parse_output(key: str, raw: Any) -> OutputParams:
@@ -269,9 +342,12 @@ def parse_controller_config(raw: Any, source: str = "") -> ControllerConfig:
     """Validate a parsed YAML document (a mapping). Errors carry ``source`` in their message."""
     try:
         d = require_mapping("", raw, ("output", "position", "attitude"))
+        output = parse_output("output", require_key("", d, "output"))
+        position = parse_subsystem("position", require_key("", d, "position"), thrust_max=output.thrust_max)
+        check_position_loop(position)
         return ControllerConfig(
-            output=parse_output("output", require_key("", d, "output")),
-            position=parse_subsystem("position", require_key("", d, "position")),
+            output=output,
+            position=position,
             attitude=parse_subsystem("attitude", require_key("", d, "attitude")),
             source=source,
         )

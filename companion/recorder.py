@@ -71,6 +71,7 @@ TOPICS: dict[str, tuple[str, dict]] = {
                 "max_phi": _NUM,
                 "w_hat_norm": _VEC3,
                 "eps_hat": _VEC3,
+                "m_hat": _NUM,
                 "u_p": _VEC3,
                 "thrust_norm": _NUM,
                 "q_d_ned_frd": _QUAT,

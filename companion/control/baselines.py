@@ -65,7 +65,7 @@ def attitude_target(u_p: np.ndarray, yaw_d_rad: float, limits: tuple[float, floa
     ph = _NO_PHI if phi is None else phi
     values = dict(u=np.asarray(u_p, float), S=np.asarray(S, float), chi=z3, k4=z3 if k4 is None else k4,
                   eps_hat=z3 if eps_hat is None else eps_hat, w_hat=w, w_norm=np.linalg.norm(w, axis=0),
-                  phi=ph, max_phi=float(ph.max()), xi=z3, finite=bool(np.all(np.isfinite(u_p))))
+                  phi=ph, max_phi=float(ph.max()), xi=z3, finite=bool(np.all(np.isfinite(u_p))), m_hat=1.0)
     diag = NeuralFxSMCOutput(**{f.name: values[f.name] for f in fields(NeuralFxSMCOutput)})
     return AttitudeTarget(q_enu_flu_d=quat_from_euler(roll, pitch, yaw_d_rad), roll_d_rad=roll, pitch_d_rad=pitch,
                           yaw_d_rad=yaw_d_rad, thrust=thrust, thrust_unit=unit, u_p=np.asarray(u_p, float),

@@ -22,6 +22,9 @@ eps_hat[2] in the output unit (``hover_thrust = -eps_hat[2]``, see neural_fxsmc.
 
 The reference's acceleration is carried for trajectory consumers and baselines; Neural-FxSMC's
 eq (18) has no feed-forward term (Gamma_d double-dot is part of the lumped uncertainty, eq 17).
+Deviation, switchable (``position.accel_feedforward``, with ``gain_unit: acceleration`` only; off =
+eq 18): ``u_p = u(eq 18) + m_hat a_ref`` with m_hat = hover_hat / g (neural_fxsmc.py), so a
+curved reference is not left to the adaptive terms to learn (docs/paper.md, "Feed-forward").
 """
 
 from __future__ import annotations
@@ -155,6 +158,7 @@ class PositionCascade:
         self.thrust_unit = THRUST_UNIT_LABEL[out.thrust_unit]
         self._tmin, self._tmax = out.thrust_min, out.thrust_max
         self._tan_tilt = math.tan(math.radians(out.tilt_max_deg))
+        self._ff = config.position.accel_feedforward
         self.subsystem = NeuralFxSMC(config.position, seed)
 
     def step(self, p_enu_m: np.ndarray, v_enu_m_s: np.ndarray, ref: Reference, dt_s: float, adapt: bool = True) -> AttitudeTarget:
@@ -163,14 +167,15 @@ class PositionCascade:
         sub = self.subsystem
         out = sub.evaluate(p_enu_m - ref.p_enu_m, v_enu_m_s - ref.v_enu_m_s, ref.p_enu_m)
         yaw = ref.yaw_enu_rad
+        u = out.u + out.m_hat * ref.a_enu_m_s2 if self._ff else out.u  # deviation: feed-forward (docstring)
         roll, pitch, thrust, u_lim, thrust_cmd, tilt_cmd, t_sat, tilt_sat = thrust_to_attitude(
-            out.u, yaw, self._tmin, self._tmax, self._tan_tilt
+            u, yaw, self._tmin, self._tmax, self._tan_tilt
         )
         if adapt:
             sub.adapt(out, dt_s, _HOLD_ALL if t_sat else (_HOLD_XY if tilt_sat else None))
         return AttitudeTarget(
             q_enu_flu_d=quat_zyx(roll, pitch, yaw), roll_d_rad=roll, pitch_d_rad=pitch, yaw_d_rad=yaw,
-            thrust=thrust, thrust_unit=self.thrust_unit, u_p=out.u, u_p_limited=u_lim,
+            thrust=thrust, thrust_unit=self.thrust_unit, u_p=u, u_p_limited=u_lim,
             thrust_cmd=thrust_cmd, tilt_cmd_rad=tilt_cmd, thrust_saturated=t_sat, tilt_saturated=tilt_sat,
             saturated=t_sat or tilt_sat, hover_thrust=-float(out.eps_hat[2]), position=out,
         )

@@ -23,6 +23,13 @@ Deviations from the paper, each switchable by config and documented in docs/pape
   not adapt (conditional integration), so W and eps_hat do not wind up while an actuator limit
   is active.
 - Adaptation is skipped on a step whose output is not finite (a NaN never enters the state).
+- ``gain_unit: acceleration`` (position only; ``output`` = the paper's, bit for bit): Lambda, 1/rho1,
+  1/rho2 are given in m/s^2 units and converted to the output unit every step by
+  ``m_hat = clamp(-eps_hat[z], hover_thrust_range) / g`` (output unit per m/s^2; g = 9.80665 m/s^2,
+  a physical constant: no mass, no thrust model). What scales (docs/paper.md "Gains in physical
+  units"): ``Lambda S`` in eq (18) and the learning gains of eq (19), ``W_dot = m_hat Phi S^T Xi / rho1
+  - (varsigma / rho1) W`` and ``eps_dot = m_hat Xi S / rho2``; the leak varsigma / rho1 is a rate and
+  does not. W_hat and eps_hat stay in the output unit (eps_hat[z] is still minus the hover thrust).
 
 Integration of the update laws: explicit Euler with the caller's ``dt_s``.
 """
@@ -37,6 +44,8 @@ import numpy as np
 from companion.config import SubsystemParams
 from companion.control.rbfn import RBFN
 
+G_M_S2 = 9.80665  # standard gravity (physical constant): m_hat = hover_hat / g, gain_unit acceleration
+
 
 @dataclass(frozen=True)
 class NeuralFxSMCOutput:
@@ -48,6 +57,8 @@ class NeuralFxSMCOutput:
     state *used to compute u* (before this step's update).
     ``phi``: the (neurons,) features (needed by :meth:`NeuralFxSMC.adapt`; not for logging).
     ``xi``: diag(Xi) as used by the update law (after ``xi_floor``). ``finite``: u is all finite.
+    ``m_hat``: the gain scale used (output unit per m/s^2 for ``gain_unit: acceleration``; 1.0
+    for ``output``).
     """
 
     u: np.ndarray
@@ -60,6 +71,7 @@ class NeuralFxSMCOutput:
     phi: np.ndarray
     xi: np.ndarray
     finite: bool
+    m_hat: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -122,7 +134,18 @@ class NeuralFxSMC:
         self._w_leak = params.varsigma / v3(params.rho1)
         self._dt_cached, self._gains = None, None
         self._ones = np.ones(params.rbf.neurons)
+        self._accel = params.gain_unit == "acceleration"
+        if self._accel:
+            lo, hi = params.hover_thrust_range
+            self._hover_lo, self._hover_hi = float(lo), float(hi)
         self._set_state(self.rbf.initial_weights(), np.zeros(3))
+
+    def gain_scale(self) -> float:
+        """``m_hat`` (output unit per m/s^2) for ``gain_unit: acceleration``: the learned hover
+        thrust ``-eps_hat[z]`` clamped to ``hover_thrust_range``, over g; 1.0 for ``output``."""
+        if not self._accel:
+            return 1.0
+        return min(max(-float(self.eps_hat[2]), self._hover_lo), self._hover_hi) / G_M_S2
 
     def _set_state(self, w_hat: np.ndarray, eps_hat: np.ndarray) -> None:
         # w_hat / eps_hat are replaced, never mutated in place: outputs may keep references.
@@ -148,10 +171,16 @@ class NeuralFxSMC:
         phi = self.rbf.features_raw(kappa)
         k4 = np.abs(np.dot(phi, self.w_hat))
         eps = self.eps_hat
-        u = self._neg_lam * s - k4 * a_s**chi * np.sign(s) - eps  # eq (18)/(21); sign(0) = 0 (0**0 = 1)
+        if self._accel:  # Lambda in (m/s^2)/m -> output unit: m_hat Lambda (docstring)
+            m_hat = self.gain_scale()
+            u = (m_hat * self._neg_lam) * s - k4 * a_s**chi * np.sign(s) - eps  # eq (18), Lambda scaled by m_hat
+        else:
+            m_hat = 1.0
+            u = self._neg_lam * s - k4 * a_s**chi * np.sign(s) - eps  # eq (18)/(21); sign(0) = 0 (0**0 = 1)
         return NeuralFxSMCOutput(
             u=u, S=s, chi=chi, k4=k4, eps_hat=eps, w_norm=self._w_norm, max_phi=float(phi.max()), phi=phi,
             xi=np.maximum(self._r2k2 * a6[3:] ** self._r2m1, self._xi_floor), finite=math.isfinite(sum(u.tolist())),
+            m_hat=m_hat,
         )
 
     def adapt(self, out: NeuralFxSMCOutput, dt_s: float, hold: np.ndarray | None = None) -> None:
@@ -163,6 +192,8 @@ class NeuralFxSMC:
         if not out.finite:
             return
         s_xi = out.S * out.xi
+        if self._accel:  # learning gains 1/rho in m/s^2 units -> output unit (the leak is a rate: unscaled)
+            s_xi = s_xi * out.m_hat
         if hold is None:
             if dt_s != self._dt_cached:  # per-dt gains, cached: the loop's dt rarely changes
                 self._dt_cached = dt_s

@@ -27,6 +27,7 @@ from companion.config import (
     require_range,
     require_vector,
 )
+from companion.control.margins import Conditions, Floors
 from companion.link import parse_endpoint
 
 #: PX4 parameters `companion preflight` checks, with what a vision-only companion set-up needs.
@@ -113,6 +114,7 @@ class DaemonConfig:
     checkpoint_path: str | None = None
     checkpoint_interval_s: float = 1.0
     watchdog: bool = True
+    margins: Floors = Floors()
 
     def as_metadata(self) -> dict[str, Any]:
         """The configuration for MCAP metadata: the daemon settings and the controller file's text
@@ -177,7 +179,7 @@ def parse_daemon_config(raw: Any, path: pathlib.Path) -> DaemonConfig:
     d = require_mapping(
         "", raw if raw is not None else {},
         ("controller", "link", "vo", "loop", "failsafe", "preflight", "recorder", "socket", "checkpoint",
-         "mode", "engage", "systemd"),
+         "mode", "engage", "systemd", "margins"),
     )
     ctrl_rel = _str("controller", require_key("", d, "controller"))
     ctrl_path = (path.parent / ctrl_rel).resolve()
@@ -274,6 +276,18 @@ def parse_daemon_config(raw: Any, path: pathlib.Path) -> DaemonConfig:
         max_link_loss_pct=require_range("preflight.max_link_loss_pct", s.get("max_link_loss_pct", 5.0), 0, 100),
     )
 
+    s = _section(d, "margins", ("phase_min_deg", "gain_min_db", "inner_lag_s", "vo_latency_s", "motor_lag_s"))
+    margins = Floors(
+        phase_min_deg=require_range("margins.phase_min_deg", s.get("phase_min_deg", 45.0), 0.0, 90.0),
+        gain_min_db=require_range("margins.gain_min_db", s.get("gain_min_db", 6.0), 0.0, 40.0),
+        conditions=Conditions(
+            inner_lag_s=require_range("margins.inner_lag_s", s.get("inner_lag_s", 0.15), 0.0, 2.0),
+            vo_latency_s=require_range("margins.vo_latency_s", s.get("vo_latency_s", 0.05), 0.0, 1.0),
+            motor_lag_s=require_range("margins.motor_lag_s", s.get("motor_lag_s", 0.03), 0.0, 1.0),
+            period_s=1.0 / rate_hz,
+        ),
+    )
+
     rec = _section(d, "recorder", ("dir", "rotate_mb", "flush_interval_s", "queue"))
     sock = _section(d, "socket", ("unix", "tcp_port"))
     ckpt = _section(d, "checkpoint", ("path", "interval_s"))
@@ -311,6 +325,7 @@ def parse_daemon_config(raw: Any, path: pathlib.Path) -> DaemonConfig:
         checkpoint_path=ck,
         checkpoint_interval_s=require_range("checkpoint.interval_s", ckpt.get("interval_s", 1.0), 0.1, 60),
         watchdog=_bool("systemd.watchdog", sysd.get("watchdog", True)),
+        margins=margins,
     )
 
 

@@ -144,6 +144,7 @@ class Daemon:
         self.watchdog_every = 0
         self.last_checkpoint_ns = 0
         self.preflight_checks: list[pf.Check] = []
+        self.margin_checks = pf.margin_checks(cfg)  # the config's margins against its floors: fixed for a run
         self.px4_setpoint: tuple[int, np.ndarray] | None = None
         self.eps_initialised = False
         self._closers: list[Callable] = []
@@ -230,7 +231,7 @@ class Daemon:
         missing = [n for n in self.cfg.preflight.params if n not in self.link.params]
         if missing:
             await self.read_params()
-        self.preflight_checks = pf.evaluate(self.preflight_inputs(), self.cfg.preflight)
+        self.preflight_checks = pf.evaluate(self.preflight_inputs(), self.cfg.preflight) + self.margin_checks
         return self.preflight_checks
 
     # ------------------------------------------------------------------ commands (socket)
@@ -569,7 +570,8 @@ class Daemon:
                 "adapt": adapt, "ref_p_enu_m": ref.p_enu_m, "ref_v_enu_m_s": ref.v_enu_m_s,
                 "ref_a_enu_m_s2": ref.a_enu_m_s2, "ref_yaw_enu_rad": ref.yaw_enu_rad,
                 "e_p_enu_m": est.p_enu_m - ref.p_enu_m, "S": out.S, "chi": out.chi, "max_phi": out.max_phi,
-                "w_hat_norm": out.w_norm, "eps_hat": out.eps_hat, "u_p": tgt.u_p, "thrust_norm": cmd.thrust_norm,
+                "w_hat_norm": out.w_norm, "eps_hat": out.eps_hat, "m_hat": out.m_hat, "u_p": tgt.u_p,
+                "thrust_norm": cmd.thrust_norm,
                 "q_d_ned_frd": cmd.q_d_ned_frd, "rpy_d_rad": tgt.euler_d_rad,
                 "saturated": bool(tgt.saturated), "tilt_clamped": cmd.tilt_clamped,
             })

@@ -81,6 +81,28 @@ def evaluate(inputs: PreflightInputs, cfg) -> list[Check]:
     return checks
 
 
+def margin_checks(daemon_cfg) -> list[Check]:
+    """The position loop's stability margins against the daemon file's floors (``margins.*``,
+    companion.control.margins), one row per channel: refused below a floor, with by how much."""
+    from companion.control import margins as M  # noqa: PLC0415
+
+    floors = daemon_cfg.margins
+    c = floors.conditions
+    pos = daemon_cfg.controller.position
+    res = M.position_margins(pos, daemon_cfg.controller.output.thrust_unit, c, step=False)
+    at = (f"at {c.inner_lag_s * 1e3:.0f} ms inner lag + {c.vo_latency_s * 1e3:.0f} ms VO, "
+          f"motors {c.motor_lag_s * 1e3:.0f} ms, {1 / c.period_s:.0f} Hz")
+    checks = []
+    for ch, r in res.items():
+        bad = M.below_floors({ch: r}, floors)
+        value = (f"PM {r.phase_margin_deg:.1f} deg, GM {r.gain_margin_db:.1f} dB" if r.stable else "unstable")
+        expected = f">= {floors.phase_min_deg:g} deg, >= {floors.gain_min_db:g} dB {at}"
+        if bad:
+            value += " (" + "; ".join(b.split(": ", 1)[1] for b in bad) + ")"
+        checks.append(Check(f"margins {ch}", not bad, value, expected))
+    return checks
+
+
 def yaw_ned_of(q_ned_frd) -> float:
     q = [float(x) for x in q_ned_frd]
     if not all(math.isfinite(x) for x in q):

@@ -39,11 +39,12 @@ async def _run(cfg, listen_s: float):
 
 def main(args) -> int:
     from companion import preflight as pf
-    from companion.commands.run import load_config
+    from companion.commands.run import load_config, refuse_low_margins
 
     cfg = load_config(args, "preflight")
     if cfg is None:
         return 2
+    refuse_low_margins(cfg, "preflight")  # on stderr; the table below shows the margin rows too (exit 1)
     checks = asyncio.run(_run(cfg, args.listen_s))
     if args.json:
         print(json.dumps(pf.as_json(checks), indent=2))

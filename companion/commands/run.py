@@ -38,9 +38,24 @@ def load_config(args, prog: str):
         return None
 
 
+def refuse_low_margins(cfg, prog: str) -> bool:
+    """True (and the reason on stderr) when the controller's margins fall below the daemon file's
+    floors (``margins.*``): which margin, on which channel, by how much."""
+    from companion import preflight as pf
+
+    bad = [c for c in pf.margin_checks(cfg) if not c.ok]
+    for c in bad:
+        print(f"companion {prog}: refusing {cfg.source}: controller {cfg.controller_path}: {c.name}: {c.value}; "
+              f"required {c.expected} (margins.phase_min_deg / margins.gain_min_db; "
+              f"see `companion margins --config {cfg.source}`)", file=sys.stderr)
+    return bool(bad)
+
+
 def main(args) -> int:
     cfg = load_config(args, "run")
     if cfg is None:
+        return 2
+    if refuse_low_margins(cfg, "run"):
         return 2
     if args.check:
         print(f"{args.config}: OK (controller {cfg.controller_path}, {cfg.rate_hz:g} Hz, link {cfg.link.url})")

@@ -199,7 +199,8 @@ class Margins:
     ``gain_margin_low_db``: how much it may fall (the conditionally stable low-frequency side,
     from the eps integrator; inf if none); ``stable``: closed-loop poles (delays as Pade
     approximants) all in the left half-plane; ``step_overshoot_pct`` and ``step_settling_s``
-    (to 10 % of the step, 5 cm of a 0.5 m jump) from :func:`simulate_step`, None if not asked."""
+    (to 10 % of the step, 5 cm of a 0.5 m jump) from :func:`simulate_step`, None if not asked,
+    inf for an unstable loop."""
 
     stable: bool
     phase_margin_deg: float
@@ -274,10 +275,11 @@ def margins(loop: Loop, step: bool = True) -> Margins:
         elif g_db <= 0 and -g_db < gm_low:
             gm_low = -g_db
     over = settle = None
-    if step:
-        t, p = simulate_step(loop)
+    stable = closed_loop_stable(loop)
+    if step:  # an unstable loop has no step response to speak of: inf
+        t, p = simulate_step(loop) if stable else (np.zeros(0), np.zeros(0))
         over, settle = step_metrics(t, p)
-    return Margins(closed_loop_stable(loop), pm, wc, gm, w180, gm_low, over, settle)
+    return Margins(stable, pm, wc, gm, w180, gm_low, over, settle)
 
 
 # ----------------------------------------------------------------------------- time domain

@@ -41,6 +41,13 @@ preflight:
   min_link_rate_hz: 10
   max_link_loss_pct: 5
 
+margins:                             # floors of the position loop's stability margins (`companion margins`):
+  phase_min_deg: 45                  # `companion run` / `preflight` refuse a controller below them
+  gain_min_db: 6
+  inner_lag_s: 0.15                  # ... checked against a 150 ms first-order x/y inner loop
+  vo_latency_s: 0.05                 # ... + 50 ms of VO latency + the loop period (ZOH + one step)
+  motor_lag_s: 0.03                  # z channel: the motors
+
 mode: normal                         # normal | shadow
 
 engage:

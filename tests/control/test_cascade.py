@@ -92,9 +92,14 @@ def test_paper_law_stalls_on_the_ground_without_the_floor(sim_cfg):
 
 
 def test_normalized_output_learns_hover_fraction(vehicle_cfg):
-    """vehicle.yaml: normalized thrust; the plant maps 1.0 -> 56.35 N, so hover = 0.40."""
+    """vehicle.yaml: normalized thrust; the plant maps 1.0 -> 56.35 N, so hover = 0.40. From
+    eps_hat = 0 (the daemon starts at MPC_THR_HOVER instead): take off and hold 1 m up (20 s), then move.
+    (vehicle.yaml's x/y integrator is slow for its phase margin, issue 9: a diagonal step straight
+    from the ground winds it up while the vehicle sits, and it takes ~15 s to unwind.)"""
     cascade = PositionCascade(vehicle_cfg)
-    _, p, tg = fly_point_mass(cascade, Reference.hold([1.0, -1.0, 1.0]), 20.0, newtons_per_unit=56.35)
+    _, p, _ = fly_point_mass(cascade, Reference.hold([0.0, 0.0, 1.0]), 20.0, newtons_per_unit=56.35)
+    assert np.linalg.norm(p[-1] - [0.0, 0.0, 1.0]) < 0.03
+    _, p, tg = fly_point_mass(cascade, Reference.hold([1.0, -1.0, 1.0]), 15.0, newtons_per_unit=56.35, p0=p[-1])
     assert np.linalg.norm(p[-1] - [1.0, -1.0, 1.0]) < 0.03
     assert tg[-1].hover_thrust == pytest.approx(2.3 * 9.81 / 56.35, rel=0.05)
     assert tg[-1].thrust_unit == "normalized" and 0.0 <= min(g.thrust for g in tg) and max(g.thrust for g in tg) <= 0.9

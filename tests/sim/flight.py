@@ -187,3 +187,42 @@ JUMPS = (Leg(0.0, "hold", (0.0, 0.0, 1.0)), Leg(6.0, "hold", (0.5, 0.0, 1.0)), L
 #: the same after a longer first hold, in which a payload is attached (at 4 s): the holds after it
 #: are judged once the hover estimate has followed the new weight
 JUMPS_LONG = tuple(replace(g, t_s=g.t_s + 4.0) if i else g for i, g in enumerate(JUMPS))
+
+
+# ----------------------------------------------------------------------------- the measurements
+PAYLOAD_25 = {"mass_fraction": 0.25, "offset_flu_m": [0.05, 0.05, -0.08], "attach_s": 4.0}  # 7 cm off-centre, 8 cm below
+WIND_GUSTS = {"mean_enu_m_s": [4.3, 0.0, 0.0], "drag_n_s_m": 0.35,  # 1.5 N steady, +0.5 N 1-cos gusts
+              "gusts": {"amplitude_m_s": 1.5, "duration_s": 1.5, "mean_interval_s": 4.0}}
+CASES = {
+    **{f"{a}, VO {int(vo * 1e3)} ms": dict(airframe=af, latency_s=vo)
+       for a, af in (("A", DEFAULT_AIRFRAME), ("B", LIGHT_AIRFRAME)) for vo in (0.01, 0.045, 0.08)},
+    **{f"{a}, 25 % payload at 4 s, VO 30 ms": dict(airframe=af, latency_s=0.03, payload=PAYLOAD_25, legs=JUMPS_LONG)
+       for a, af in (("A", DEFAULT_AIRFRAME), ("B", LIGHT_AIRFRAME))},
+    **{f"{a}, payload + 1.5 N wind + gusts, VO 30 ms": dict(airframe=af, latency_s=0.03, payload=PAYLOAD_25,
+                                                             wind=WIND_GUSTS, legs=JUMPS_LONG)
+       for a, af in (("A", DEFAULT_AIRFRAME), ("B", LIGHT_AIRFRAME))},
+}
+
+
+def measure(config=VEHICLE, airframe=DEFAULT_AIRFRAME, latency_s=0.015, payload=None, wind=None, legs=JUMPS) -> dict:
+    """One flight of ``legs`` (+ 12 s after the circle starts): jump overshoot / settling (x, y, z),
+    hold RMSE and roll/pitch amplitude of each hold's last 2 s, circle RMSE after its first 2 s."""
+    circle = [g for g in legs if g.kind == "circle"][0]
+    duration = circle.t_s + 12.0
+    f = fly(config, airframe, legs, duration, latency_s=latency_s, payload=payload, wind=wind)
+    holds = f.holds()
+    return {"steps": [f.step(i, ax) for i, ax in ((1, 0), (2, 1), (3, 2))],
+            "hold_rmse_m": [f.rmse(a, b) for a, b in holds], "tilt_amp_deg": [f.tilt_amplitude_deg(a, b) for a, b in holds],
+            "circle_rmse_m": f.rmse(circle.t_s + 2.0, duration)}
+
+
+if __name__ == "__main__":  # python -m tests.sim.flight [CONFIG]: the table of README "Robust gains"
+    import sys
+
+    cfg = sys.argv[1] if len(sys.argv) > 1 else VEHICLE
+    print(f"{cfg}: jump overshoot / settled to 5 cm (x, y, z); hold RMSE and roll/pitch amplitude (last 2 s of each hold); circle RMSE")
+    for name, kw in CASES.items():
+        r = measure(cfg, **kw)
+        steps = " / ".join(f"{o:.0f} % {s:.2f} s" for o, s in r["steps"])
+        print(f"{name:<42} {steps:<34} hold {min(r['hold_rmse_m']) * 1e3:.1f}-{max(r['hold_rmse_m']) * 1e3:.1f} mm, "
+              f"tilt <= {max(r['tilt_amp_deg']):.2f} deg, circle {r['circle_rmse_m'] * 1e3:.0f} mm", flush=True)

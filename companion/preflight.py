@@ -93,6 +93,26 @@ def _vo_clock_check(c: Mapping) -> Check:
     value = (f"{c.get('method')}: offset {num('offset_s', '.6f')} s, drift {num('drift_ppm', '.1f')} ppm, "
              f"latency {num('latency_ms', '.2f')} ms")
     return Check("VO clock", bool(c.get("converged")), value, "mapping converged (TIMESYNC or one-way)")
+def margin_checks(daemon_cfg) -> list[Check]:
+    """The position loop's stability margins against the daemon file's floors (``margins.*``,
+    companion.control.margins), one row per channel: refused below a floor, with by how much."""
+    from companion.control import margins as M  # noqa: PLC0415
+
+    floors = daemon_cfg.margins
+    c = floors.conditions
+    pos = daemon_cfg.controller.position
+    res = M.position_margins(pos, daemon_cfg.controller.output.thrust_unit, c, step=False)
+    at = (f"at {c.inner_lag_s * 1e3:.0f} ms inner lag + {c.vo_latency_s * 1e3:.0f} ms VO, "
+          f"motors {c.motor_lag_s * 1e3:.0f} ms, {1 / c.period_s:.0f} Hz")
+    checks = []
+    for ch, r in res.items():
+        bad = M.below_floors({ch: r}, floors)
+        value = (f"PM {r.phase_margin_deg:.1f} deg, GM {r.gain_margin_db:.1f} dB" if r.stable else "unstable")
+        expected = f">= {floors.phase_min_deg:g} deg, >= {floors.gain_min_db:g} dB {at}"
+        if bad:
+            value += " (" + "; ".join(b.split(": ", 1)[1] for b in bad) + ")"
+        checks.append(Check(f"margins {ch}", not bad, value, expected))
+    return checks
 
 
 def yaw_ned_of(q_ned_frd) -> float:

@@ -240,6 +240,10 @@ class Wrench:
     alpha_flu_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+#: What a hook returns when it adds nothing this step (shared, immutable; the plant skips it).
+NO_WRENCH = Wrench()
+
+
 class Disturbance(Protocol):
     def __call__(self, state: PlantState, dt_s: float) -> Wrench: ...
 
@@ -280,6 +284,7 @@ class Plant:
         self._mass = self.params.mass_kg
         self._inertia = tuple(self.params.inertia_kg_m2)
         self._payload_torque_coeff = (0.0, 0.0, 0.0)  # sum m_p * r_p (kg m), body
+        self._update_mass_properties()
         self.last_thrust_n = 0.0
         self.last_torque_flu_nm = np.zeros(3)
         self.last_touchdown_speed_m_s = 0.0
@@ -363,6 +368,8 @@ class Plant:
             st = self.state
             for hook in self._hooks:
                 w = hook(st, dt)
+                if w is NO_WRENCH:
+                    continue
                 fx += w.force_enu_n[0]; fy += w.force_enu_n[1]; fz += w.force_enu_n[2]  # noqa: E702
                 tx += w.torque_flu_nm[0]; ty += w.torque_flu_nm[1]; tz += w.torque_flu_nm[2]  # noqa: E702
                 ax += w.accel_enu_m_s2[0]; ay += w.accel_enu_m_s2[1]; az += w.accel_enu_m_s2[2]  # noqa: E702
@@ -373,7 +380,7 @@ class Plant:
             tq[0] + tx, tq[1] + ty, tq[2] + tz,
             ax + fx / m, ay + fy / m, az + fz / m,
             bx, by, bz,
-            P.residual_rotor_speed_rad_s(th, tq) * P.rotor_inertia_kg_m2,
+            self._residual_rotor_speed(th, tq) * P.rotor_inertia_kg_m2 if P.rotor_inertia_kg_m2 else 0.0,
         )
         x0 = self._x
         if self._on_ground and not self._lifts_off(x0, ctx):
@@ -387,6 +394,19 @@ class Plant:
         return self.state
 
     # ---------------------------------------------------------------- internals
+    def _residual_rotor_speed(self, th: float, tq) -> float:
+        """PlantParams.residual_rotor_speed_rad_s with the same arithmetic, inlined (per step)."""
+        P = self.params
+        a = 0.25 * th
+        b = 0.25 * tq[0] / (P.arm_length_m * SQRT1_2)
+        c = 0.25 * tq[1] / (P.arm_length_m * SQRT1_2)
+        d = 0.25 * tq[2] / P.drag_to_thrust_m
+        kf = P.k_f
+        sq = math.sqrt
+        w1, w2 = sq(max(0.0, a - b - c + d) / kf), sq(max(0.0, a + b + c + d) / kf)
+        w3, w4 = sq(max(0.0, a + b - c - d) / kf), sq(max(0.0, a - b + c - d) / kf)
+        return w4 + w3 - w2 - w1
+
     def _rk4(self, x, ctx, dt):
         f = self._deriv
         k1 = f(x, ctx)
@@ -435,6 +455,8 @@ class Plant:
         self._mass = m
         self._inertia = (jx, jy, jz)
         self._payload_torque_coeff = (cx, cy, cz)
+        # what RigidBodyPlant._deriv reads, in one tuple (4 calls per step: attribute look-ups add up)
+        self._deriv_consts = (m, P.gravity_m_s2, *P.drag_xyz_n_s_m, jx, jy, jz, *P.drag_pqr_nm_s_rad, cx, cy, cz)
 
     # subclass hooks
     def _deriv(self, x, ctx):  # pragma: no cover - abstract
@@ -487,10 +509,7 @@ class RigidBodyPlant(Plant):
     def _deriv(self, x, ctx):
         _, _, _, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = x
         th, tx, ty, tz, ax, ay, az, bx, by, bz, h_r = ctx
-        P = self.params
-        m = self._mass
-        g = P.gravity_m_s2
-        dx, dy, dz = P.drag_xyz_n_s_m
+        m, g, dx, dy, dz, jx, jy, jz, rx, ry, rz, cx, cy, cz = self._deriv_consts
         # body z axis in the world: third column of R(q)
         zx = 2.0 * (qx * qz + qw * qy)
         zy = 2.0 * (qy * qz - qw * qx)
@@ -504,10 +523,7 @@ class RigidBodyPlant(Plant):
         dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
         dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
-        jx, jy, jz = self._inertia
-        rx, ry, rz = P.drag_pqr_nm_s_rad
         # payload weight at its offset: torque = sum m_p r_p x (R^T (0, 0, -g))
-        cx, cy, cz = self._payload_torque_coeff
         if cx or cy or cz:
             # gravity in the body: R^T (0, 0, -g) = -g * (third row of R)
             gbx, gby, gbz = -2.0 * g * (qx * qz - qw * qy), -2.0 * g * (qy * qz + qw * qx), -g * zz

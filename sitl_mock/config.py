@@ -21,7 +21,18 @@ Layout (all keys optional; defaults are PX4 SITL's)::
     control_port: 14670             # JSON-over-UDP control endpoint (0: off)
     truth: {path: "", rate_hz: 100}   # ground-truth MCAP ("" : no file)
     params: {COM_OBL_RC_ACT: 4, ...}  # PX4 parameter overrides
+    airframe:                       # the vehicle: PlantParams overrides on top of the scenario's plant
+      name: light_quad              # (free text, for logs); every other key is a PlantParams field
+      mass_kg: 1.35
+      max_thrust_n: 27.0
+      thrust_model_factor: 0.6
+      motor_tau_s: 0.055
+      inertia_kg_m2: [0.0075, 0.0085, 0.014]
     seed: 0
+
+``airframe`` keys and ranges are in :data:`AIRFRAME_RANGES`; the airframe must hover at a
+normalised thrust in [0.1, 0.8] (PX4's MPC_THR_HOVER range). Without an ``airframe`` section the
+plant is the scenario's (the paper's Sec IV vehicle by default).
 """
 
 from __future__ import annotations
@@ -34,6 +45,27 @@ from typing import Any, Mapping
 import yaml
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parent.parent / "configs" / "mock"
+
+
+#: ``airframe:`` keys (PlantParams fields) and their allowed ranges: scalars (lo, hi) or, for
+#: the per-axis tuples, (lo, hi) for each of three numbers.
+AIRFRAME_RANGES: dict[str, tuple[float, float]] = {
+    "mass_kg": (0.1, 50.0),
+    "inertia_kg_m2": (1e-5, 10.0),
+    "rotor_inertia_kg_m2": (0.0, 0.1),
+    "max_thrust_n": (0.5, 2000.0),
+    "max_torque_nm": (1e-3, 100.0),
+    "thrust_model_factor": (0.0, 1.0),
+    "motor_tau_s": (0.0, 0.5),
+    "arm_length_m": (0.02, 2.0),
+    "drag_to_thrust_m": (1e-3, 0.2),
+    "rotor_speed_max_rad_s": (10.0, 1e5),
+    "drag_xyz_n_s_m": (0.0, 100.0),
+    "drag_pqr_nm_s_rad": (0.0, 10.0),
+}
+_AIRFRAME_VECTORS = {"inertia_kg_m2", "drag_xyz_n_s_m", "drag_pqr_nm_s_rad"}
+#: The airframe's hover thrust (normalised) must lie in PX4's MPC_THR_HOVER range.
+HOVER_THRUST_RANGE = (0.1, 0.8)
 
 
 class ConfigError(ValueError):
@@ -89,6 +121,9 @@ class MockConfig:
     params: Mapping[str, float] = field(default_factory=dict)
     seed: int = 0
     source: str = "<defaults>"
+    #: PlantParams overrides of the ``airframe:`` section (empty: the scenario's plant as it is)
+    airframe: Mapping[str, Any] = field(default_factory=dict)
+    airframe_name: str = ""
 
 
 def _num(src: str, key: str, v: Any, lo: float, hi: float, integer: bool = False) -> float:
@@ -126,7 +161,7 @@ def _mapping(src: str, key: str, v: Any, known: set[str]) -> dict:
 
 def parse_config(data: Mapping[str, Any] | None, source: str = "<dict>") -> MockConfig:
     top = {"position_source", "attitude_controller", "controller_config", "host", "links", "home", "mag", "physics",
-           "camera", "control_port", "truth", "params", "seed"}
+           "camera", "control_port", "truth", "params", "seed", "airframe"}
     d = _mapping(source, "", data or {}, top)
     base = MockConfig(source=source)
     kw: dict[str, Any] = {"source": source}
@@ -189,7 +224,47 @@ def parse_config(data: Mapping[str, Any] | None, source: str = "<dict>") -> Mock
         raise ConfigError(f"{source}: params must be a mapping of PX4 parameter names to values")
     kw["params"] = dict(params)
     kw["seed"] = _num(source, "seed", d.get("seed", 0), 0, 2**31, True)
+    if d.get("airframe") is not None:
+        kw["airframe_name"], kw["airframe"] = parse_airframe(source, d["airframe"])
     return replace(base, **kw)
+
+
+def parse_airframe(src: str, data: Any) -> tuple[str, dict[str, Any]]:
+    """The ``airframe:`` section -> (name, PlantParams overrides), every value range-checked.
+
+    The airframe must be able to hover: the normalised thrust that carries its weight (PX4's
+    THR_MDL_FAC curve, :meth:`PlantParams.thrust_norm_from_n`, keys it does not set at the
+    PlantParams defaults) must lie in :data:`HOVER_THRUST_RANGE`.
+    """
+    from sitl_mock.plant import PlantParams
+
+    d = _mapping(src, "airframe", data, {"name", *AIRFRAME_RANGES})
+    name = d.pop("name", "")
+    if not isinstance(name, str):
+        raise ConfigError(f"{src}: airframe.name = {name!r}: must be a string")
+    out: dict[str, Any] = {}
+    for key, v in d.items():
+        lo, hi = AIRFRAME_RANGES[key]
+        if key in _AIRFRAME_VECTORS:
+            if not isinstance(v, (list, tuple)) or len(v) != 3:
+                raise ConfigError(f"{src}: airframe.{key} = {v!r}: must be a list of three numbers in [{lo}, {hi}]")
+            out[key] = tuple(_num(src, f"airframe.{key}[{i}]", a, lo, hi) for i, a in enumerate(v))
+        else:
+            out[key] = _num(src, f"airframe.{key}", v, lo, hi)
+    try:
+        pp = PlantParams(**out)
+    except ValueError as exc:  # a combination PlantParams refuses (the ranges above are inside its own)
+        raise ConfigError(f"{src}: airframe: {exc}") from None
+    weight_n = pp.hover_thrust_n
+    hover = pp.thrust_norm_from_n(weight_n) if weight_n < pp.max_thrust_n else math.inf
+    lo, hi = HOVER_THRUST_RANGE
+    if not lo <= hover <= hi:
+        key = "max_thrust_n" if "max_thrust_n" in out or "mass_kg" not in out else "mass_kg"
+        raise ConfigError(
+            f"{src}: airframe.{key} = {getattr(pp, key)!r}: the airframe would hover at thrust {hover:.3f} "
+            f"(weight {weight_n:.2f} N of max_thrust_n {pp.max_thrust_n:g} N, thrust_model_factor "
+            f"{pp.thrust_model_factor:g}); allowed hover thrust range [{lo}, {hi}]")
+    return name, out
 
 
 def load_config(path: str | pathlib.Path | None) -> MockConfig:

@@ -40,6 +40,7 @@ derived from the scenario seed, so a run is deterministic.
 
 from __future__ import annotations
 
+import bisect
 import math
 import pathlib
 from collections import deque
@@ -249,7 +250,17 @@ class Scenario:
     source: str = "<dict>"
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> "Scenario":
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>",
+                  plant_overrides: Mapping[str, Any] | None = None) -> "Scenario":
+        """``plant_overrides``: PlantParams values that replace the scenario's ``plant`` keys (an
+        airframe from sitl_mock's config); payload ``mass_fraction``s are of the resulting mass."""
+        if plant_overrides:
+            if not isinstance(data, Mapping):
+                raise ScenarioError(f"{source}: must be a mapping, got {type(data).__name__}")
+            plant = data.get("plant") or {}
+            if not isinstance(plant, Mapping):
+                raise ScenarioError(f"{source}: plant must be a mapping, got {type(plant).__name__}")
+            data = {**data, "plant": {**plant, **plant_overrides}}
         r = _Reader(data, "", source)
         name = r.raw("name")
         if not isinstance(name, str) or not name:
@@ -385,8 +396,9 @@ def _mass(r: _Reader, params: PlantParams) -> float:
     return r.num("mass_kg", None, 0.0, 50.0, lo_open=True)
 
 
-def load_scenario(path: str | pathlib.Path) -> Scenario:
-    """Read and validate a scenario YAML file. A bare name is looked up in configs/scenarios/."""
+def load_scenario(path: str | pathlib.Path, plant_overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read and validate a scenario YAML file. A bare name is looked up in configs/scenarios/.
+    ``plant_overrides``: as :meth:`Scenario.from_dict`."""
     import yaml
 
     p = pathlib.Path(path)
@@ -398,7 +410,7 @@ def load_scenario(path: str | pathlib.Path) -> Scenario:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as exc:
         raise ScenarioError(f"{p}: not valid YAML: {exc}") from None
-    return Scenario.from_dict(data, str(p))
+    return Scenario.from_dict(data, str(p), plant_overrides)
 
 
 # ------------------------------------------------------------------------- disturbance hooks
@@ -417,18 +429,27 @@ class DjDisturbance:
 
 
 class WindDisturbance:
-    """Steady wind plus seeded 1-cos gusts along the mean direction (one side)."""
+    """Steady wind plus seeded 1-cos gusts along the mean direction (one side).
+
+    Gust start times are drawn up to ``horizon_s`` at construction; ``horizon_s = inf`` (wind
+    switched on at run time, no end known) draws them as time advances, the same sequence.
+    """
 
     def __init__(self, spec: WindSpec, rng: np.random.Generator, horizon_s: float):
         self.spec = spec
         self.gust_starts: list[float] = []
-        if spec.gusts is not None:
-            t = spec.start_s
-            while t < min(spec.stop_s, horizon_s):
-                t += float(rng.exponential(spec.gusts.mean_interval_s))
-                self.gust_starts.append(t)
+        self._rng = rng
+        self._t_drawn = spec.start_s
+        self._lazy = not math.isfinite(horizon_s)
+        if spec.gusts is not None and not self._lazy:
+            self._draw_until(horizon_s)
         n = math.hypot(*spec.mean_enu_m_s)
         self.dir = tuple(a / n for a in spec.mean_enu_m_s) if n > 0 else (0.0, 0.0, 0.0)
+
+    def _draw_until(self, t_s: float) -> None:
+        while self._t_drawn < min(self.spec.stop_s, t_s):
+            self._t_drawn += float(self._rng.exponential(self.spec.gusts.mean_interval_s))
+            self.gust_starts.append(self._t_drawn)
 
     def wind_enu_m_s(self, t_s: float) -> tuple[float, float, float]:
         s = self.spec
@@ -436,9 +457,14 @@ class WindDisturbance:
             return (0.0, 0.0, 0.0)
         g = 0.0
         if s.gusts is not None:
-            for t0 in self.gust_starts:
-                if t0 <= t_s < t0 + s.gusts.duration_s:
-                    g += 0.5 * s.gusts.amplitude_m_s * (1.0 - math.cos(2 * math.pi * (t_s - t0) / s.gusts.duration_s))
+            if self._lazy:
+                self._draw_until(t_s)
+            dur = s.gusts.duration_s
+            starts = self.gust_starts  # sorted: the gusts active at t_s start in (t_s - dur, t_s]
+            for i in range(bisect.bisect_right(starts, t_s - dur), bisect.bisect_right(starts, t_s)):
+                t0 = starts[i]
+                if t0 <= t_s < t0 + dur:
+                    g += 0.5 * s.gusts.amplitude_m_s * (1.0 - math.cos(2 * math.pi * (t_s - t0) / dur))
         return tuple(m + g * d for m, d in zip(s.mean_enu_m_s, self.dir))  # type: ignore[return-value]
 
     def __call__(self, state: PlantState, dt_s: float) -> Wrench:

@@ -22,7 +22,8 @@ SCHEMAS = {
         "title": "sitl_mock.Truth", "type": "object",
         "properties": {"t_s": _NUM, "p_enu_m": _VEC3, "v_enu_m_s": _VEC3, "q_enu_flu": _QUAT,
                        "omega_flu_rad_s": _VEC3, "thrust_n": _NUM, "torque_flu_nm": _VEC3,
-                       "on_ground": {"type": "boolean"}, "mass_kg": _NUM, "wall_time_ns": _NUM},
+                       "on_ground": {"type": "boolean"}, "mass_kg": _NUM, "wind_force_enu_n": _VEC3,
+                       "wall_time_ns": _NUM},
     },
     "/estimate": {
         "title": "sitl_mock.Estimate", "type": "object",

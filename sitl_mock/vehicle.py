@@ -55,7 +55,8 @@ from sitl_mock.estimator import MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_NED, Estima
 from sitl_mock.links import Link, interval_us
 from sitl_mock.modes import PREVENT_ARM, REQUIREMENTS, Nav, nav_from_request, nav_name
 from sitl_mock.params import ParamError, ParamStore, decode_value, encode_value
-from sitl_mock.scenario import Scenario, ScenarioError, load_scenario
+from sitl_mock.plant import Wrench
+from sitl_mock.scenario import GustSpec, Scenario, ScenarioError, WindDisturbance, WindSpec, load_scenario
 
 #: The airframe flown without ``--scenario``: the paper's Sec IV vehicle with a real F450 rotor's
 #: inertia. The paper's J_r = 0.016 kg m^2 (about J_x) makes the rigid body's gyroscopic coupling
@@ -90,6 +91,77 @@ class Battery:
         self.consumed_mah += self.current_a * dt_s / 3.6
 
 
+class RuntimeWind:
+    """Wind switched on, changed or off in flight by the control endpoint's ``set_wind``.
+
+    The model is the scenario's (:class:`sitl_mock.scenario.WindDisturbance`: force
+    ``drag_n_s_m * (v_wind - v)``, seeded 1-cos gusts along the steady direction), stated in the
+    force it puts on a vehicle at rest: ``force_enu_n`` (N, world ENU) is the steady force
+    (v_wind = force / drag), ``gust_n`` (N) the peak force a gust adds along it. The gusts are
+    drawn from ``numpy.random.default_rng([seed, 12])`` starting at the command's simulation time,
+    so the same command at the same time gives the same wind. Force 0 and gust 0 switch it off.
+    """
+
+    KEYS = {"cmd", "force_enu_n", "gust_n", "gust_duration_s", "gust_mean_interval_s", "drag_n_s_m", "seed"}
+
+    def __init__(self) -> None:
+        self.active: WindDisturbance | None = None
+        self.request: dict | None = None
+        self.hooked = False
+
+    @staticmethod
+    def _num(req: dict, key: str, default: float, lo: float, hi: float, lo_open: bool = False) -> float:
+        v = req.get(key, default)
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo <= v <= hi
+        if not ok or (lo_open and v <= lo):
+            raise ValueError(f"set_wind: {key} = {v!r}: allowed range {'(' if lo_open else '['}{lo}, {hi}]")
+        return float(v)
+
+    def set(self, req: dict, t_s: float, default_seed: int) -> None:
+        extra = sorted(set(req) - self.KEYS)
+        if extra:
+            raise ValueError(f"set_wind: unknown key {extra[0]!r} (known: {sorted(self.KEYS - {'cmd'})})")
+        f = req.get("force_enu_n", [0.0, 0.0, 0.0])
+        if not (isinstance(f, (list, tuple)) and len(f) == 3 and all(
+                isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) and abs(a) <= 50 for a in f)):
+            raise ValueError(f"set_wind: force_enu_n = {f!r}: must be a list of three numbers in [-50, 50] N")
+        gust = self._num(req, "gust_n", 0.0, 0.0, 50.0)
+        dur = self._num(req, "gust_duration_s", 2.0, 0.0, 60.0, lo_open=True)
+        interval = self._num(req, "gust_mean_interval_s", 4.0, 0.0, 3600.0, lo_open=True)
+        drag = self._num(req, "drag_n_s_m", 0.35, 0.0, 100.0, lo_open=True)
+        seed = req.get("seed", default_seed)
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
+            raise ValueError(f"set_wind: seed = {seed!r}: must be an integer in [0, 2^31)")
+        steady = math.hypot(*f)
+        if gust > 0 and steady < 1e-9:
+            raise ValueError(f"set_wind: force_enu_n = {list(f)!r}: must be non-zero when gust_n > 0 (it sets the "
+                             "gusts' side)")
+        if steady < 1e-9 and gust == 0:
+            self.active, self.request = None, None
+            return
+        spec = WindSpec(tuple(a / drag for a in f), drag, t_s, math.inf,
+                        GustSpec(gust / drag, dur, interval) if gust > 0 else None)
+        self.active = WindDisturbance(spec, np.random.default_rng([seed, 12]), math.inf)
+        self.request = {"force_enu_n": [float(a) for a in f], "gust_n": gust, "gust_duration_s": dur,
+                        "gust_mean_interval_s": interval, "drag_n_s_m": drag, "seed": seed, "since_s": t_s}
+
+    def force_at_rest_enu_n(self, t_s: float) -> list[float]:
+        """The wind's force on a vehicle at rest now (N, ENU): steady + the gust in progress."""
+        w = self.active
+        if w is None:
+            return [0.0, 0.0, 0.0]
+        k = w.spec.drag_n_s_m
+        return [k * a for a in w.wind_enu_m_s(t_s)]
+
+    def describe(self, t_s: float) -> dict | None:
+        if self.request is None:
+            return None
+        return {**self.request, "now_force_enu_n": self.force_at_rest_enu_n(t_s)}
+
+    def __call__(self, state, dt_s: float) -> Wrench:
+        return Wrench() if self.active is None else self.active(state, dt_s)
+
+
 class Vehicle:
     """Everything behind the MAVLink links. ``run()`` is the real-time loop."""
 
@@ -97,8 +169,12 @@ class Vehicle:
                  verbose: bool = False):
         if not (math.isfinite(speed) and 0.05 <= speed <= 20.0):
             raise ConfigError(f"--speed {speed}: allowed range [0.05, 20]")
+        if cfg.airframe and any(getattr(scenario.plant, k) != v for k, v in cfg.airframe.items()):
+            # (main() builds the scenario with the airframe, so payload mass fractions are of its mass)
+            scenario = replace(scenario, plant=replace(scenario.plant, **cfg.airframe))
         self.cfg, self.scenario, self.speed, self.duration_s, self.verbose = cfg, scenario, speed, duration_s, verbose
         self.plant = scenario.make_plant()
+        self.wind = RuntimeWind()  # set_wind (control endpoint); a plant hook from the first set_wind on
         pp = self.plant.params
         self.dt_s = 1.0 / cfg.physics_hz
         self.inner_div = max(1, round(cfg.physics_hz / cfg.inner_hz))
@@ -225,7 +301,7 @@ class Vehicle:
             "p_enu_m": st.p_enu_m.tolist(), "v_enu_m_s": st.v_enu_m_s.tolist(), "q_enu_flu": st.q_enu_flu.tolist(),
             "omega_flu_rad_s": st.omega_flu_rad_s.tolist(), "thrust_n": float(self.control.thrust_n),
             "torque_flu_nm": self.control.torque_flu_nm.tolist(), "on_ground": bool(self.plant.on_ground),
-            "mass_kg": float(self.plant.mass_kg)})
+            "mass_kg": float(self.plant.mass_kg), "wind_force_enu_n": self.wind.force_at_rest_enu_n(self.t_s)})
         if self.step_i % (2 * self.truth_div) == 0:
             self.truth_rec.write("/estimate", self.t_s, {
                 "p_enu_m": e.p_enu_m.tolist(), "v_enu_m_s": e.v_enu_m_s.tolist(), "q_enu_flu": e.q_enu_flu.tolist(),
@@ -479,6 +555,10 @@ class Vehicle:
                     "p_enu_m": st.p_enu_m.tolist(), "v_enu_m_s": st.v_enu_m_s.tolist(),
                     "q_enu_flu": st.q_enu_flu.tolist(), "on_ground": self.plant.on_ground,
                     "mass_kg": self.plant.mass_kg,
+                    "airframe": self.cfg.airframe_name or ("scenario" if not self.cfg.airframe else "unnamed"),
+                    "hover_thrust_norm": self.plant.params.thrust_norm_from_n(
+                        self.plant.mass_kg * self.plant.params.gravity_m_s2),
+                    "wind": self.wind.describe(self.t_s),
                     "estimate": {"p_enu_m": e.p_enu_m.tolist(), "xy_valid": e.xy_valid, "z_valid": e.z_valid,
                                  "global_valid": e.global_valid, "ev_fusing": e.ev_fusing,
                                  "reset_counter": e.reset_counter,
@@ -494,6 +574,11 @@ class Vehicle:
         elif cmd == "release_payload":
             if not self.plant.release_payload(str(req.get("name", "payload"))):
                 return {"ok": False, "error": f"no payload named {req.get('name', 'payload')!r}"}
+        elif cmd == "set_wind":
+            self.wind.set(req, self.t_s, self.cfg.seed)
+            if not self.wind.hooked:  # (no hook before: hooks cost a state build per physics step)
+                self.plant.add_disturbance(self.wind)
+                self.wind.hooked = True
         elif cmd == "camera_cut":
             if self.camera is None:
                 return {"ok": False, "error": "camera disabled (camera.enabled: false)"}
@@ -512,7 +597,7 @@ class Vehicle:
             self._stop.set()
         else:
             return {"ok": False, "error": f"unknown cmd {cmd!r}; known: status, attach_payload, release_payload, "
-                                          "camera_cut, camera_restore, camera_reset, shutdown"}
+                                          "set_wind, camera_cut, camera_restore, camera_reset, shutdown"}
         self.event("control", json.dumps(req))
         return {"ok": True, "t_s": self.t_s}
 
@@ -680,7 +765,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         cfg = config_from_args(args)
-        scenario = load_scenario(args.scenario) if args.scenario else Scenario.from_dict(DEFAULT_SCENARIO)
+        overrides = dict(cfg.airframe) or None  # the config's airframe replaces the scenario's plant keys
+        scenario = (load_scenario(args.scenario, overrides) if args.scenario
+                    else Scenario.from_dict(DEFAULT_SCENARIO, plant_overrides=overrides))
         vehicle = Vehicle(cfg, scenario, args.speed, args.duration, args.verbose)
     except (ConfigError, ScenarioError, ParamError, ValueError) as exc:
         print(f"sitl-mock: {exc}", file=sys.stderr)

@@ -69,11 +69,12 @@ class Proc:
 
 class Mock:
     def __init__(self, tmp: pathlib.Path, params: dict[str, float], config: pathlib.Path | None = None,
-                 name: str = "mock", extra: list[str] = ()) -> None:
+                 name: str = "mock", extra: list[str] = (), scenario: pathlib.Path | None = SCENARIO) -> None:
+        """``scenario`` None: the mock's default (its config's camera, and its airframe if any)."""
         self.api_port, self.api_remote, self.gcs_port, self.gcs_remote = (free_udp_port() for _ in range(4))
         self.camera_port, self.control_port = free_udp_port(), free_udp_port()
         self.truth = tmp / f"{name}-truth.mcap"
-        args = [PY, "-m", "sitl_mock", "--vision", "--scenario", str(SCENARIO), "-v",
+        args = [PY, "-m", "sitl_mock", "--vision", *(["--scenario", str(scenario)] if scenario else []), "-v",
                 "--api-port", str(self.api_port), "--api-remote-port", str(self.api_remote),
                 "--gcs-port", str(self.gcs_port), "--gcs-remote-port", str(self.gcs_remote),
                 "--camera-port", str(self.camera_port), "--control-port", str(self.control_port),

@@ -1,0 +1,310 @@
+"""End to end on the second airframe (issue 9 item 5): sitl_mock flying configs/mock/light_quad.yaml
+(1.35 kg, THR_MDL_FAC 0.6, hover 0.63 with PX4's MPC_THR_HOVER left at 0.5, 55 ms motor lag)
+and the daemon with configs/daemon/sitl.yaml + configs/vehicle.yaml, real processes over UDP
+loopback, judged by the mock's ground truth (its truth MCAP), not by the daemon's estimate.
+
+Two flights (FLIGHTS: the camera's latency as shipped, 5 ms, and at 60 ms), each (simulated time,
+from the mock's clock): take-off to 1 m, hold; a 25 % payload hung 6.7 cm off-centre attached in
+flight, hold; wind 1 N steady + 0.5 N gusts switched on (control endpoint set_wind), hold; a
+0.5 m setpoint jump, hold; land. Every hold lasts HOLD_S and is judged over its last EVAL_S
+(after the transient): roll/pitch amplitude (half peak-to-peak) <= 3 deg and position RMSE
+<= 5 cm; the vehicle lands and disarms. The tests below judge what each flight left behind; the
+fixture prints the numbers (run with -s to see the table). Each flight is ~75 s of real time.
+
+Waits are on events (the daemon's and the mock's state), bounded in the vehicle's simulated time,
+never by the wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+import yaml
+
+from companion.frames import euler_from_quat
+from sitl_mock.truth import read_truth
+from tests.daemon.harness import ROOT, Daemon, Mock, mission_to_plant
+
+pytestmark = pytest.mark.e2e
+
+CONFIG = ROOT / "configs/mock/light_quad.yaml"
+PARAMS = {"COM_OBL_RC_ACT": 4, "COM_OF_LOSS_T": 0.5, "COM_DISARM_LAND": 2.0}
+# VO stale after 0.35 s, grace 1 s (as tests/daemon/test_e2e.py: the mock may run 0.25 s behind on a
+# loaded machine, and its camera's capture times with it)
+DAEMON_EXTRA = ["--set", "failsafe.vo_stale_s=0.35", "--set", "failsafe.vo_grace_s=1.0"]
+
+ALT_M = 1.0
+PAYLOAD_FRACTION = 0.25
+PAYLOAD_OFFSET_FLU_M = [0.06, 0.03, -0.03]  # 6.7 cm off the vertical axis (7.3 cm from the centre of mass)
+WIND_FORCE_ENU_N = [0.8, -0.6, 0.0]  # 1 N steady, from the north-west
+GUST_N, GUST_DURATION_S, GUST_INTERVAL_S, WIND_SEED = 0.5, 2.0, 4.0, 0  # seed 0: a gust in each judged window
+JUMP_MISSION_M = [0.5, 0.0, 0.0]
+
+#: The flights: configs/mock/light_quad.yaml as shipped (camera latency 5 ms), and the same with the
+#: camera's latency at 60 ms (the field report's "VO latency 60 ms" row; issue 9 item 3 asks 10-80 ms).
+FLIGHTS = {"vo_5ms": None, "vo_60ms": 0.060}
+
+HOLD_S = 15.0  # simulated seconds per hold
+EVAL_S = 5.0  # judged: the last EVAL_S of each hold
+AMPLITUDE_MAX_DEG = 3.0
+RMSE_MAX_M = 0.05
+HOLDS = ("nominal", "payload", "payload+wind", "jump")
+
+
+@dataclass
+class Hold:
+    name: str
+    t0_s: float  # simulated time the hold began (the event that starts it)
+    target_mission_m: np.ndarray
+    target_plant_m: np.ndarray = None
+    t1_s: float = math.nan
+    eps_hat_z: float = math.nan  # the daemon's at the end of the hold
+
+
+@dataclass
+class Flight:
+    name: str = ""
+    aborted: str = ""  # why the sequence stopped early (a failsafe, the daemon leaving engaged), "" if not
+    holds: dict = field(default_factory=dict)
+    truth: dict = None
+    status: list = field(default_factory=list)
+    landed: dict = None
+    daemon_final: dict = None
+    log_tail: str = ""
+
+
+def _until(mock: Mock, daemon: Daemon, what: str, pred, sim_limit_s: float, period_s: float = 0.1) -> dict:
+    """Poll until ``pred(mock_status)`` holds; fail if simulated time passes ``sim_limit_s`` first or
+    a process exits. (A stalled mock fails in Mock.status: its control endpoint stops answering.)"""
+    while True:
+        for name, part in (("mock", mock), ("daemon", daemon)):
+            if not part.proc.alive():
+                raise AssertionError(f"{name} exited while waiting for {what}:\n{part.proc.text()[-3000:]}")
+        st = mock.status()
+        if pred(st):
+            return st
+        if st["t_s"] > sim_limit_s:
+            raise AssertionError(f"{what}: not by simulated t = {sim_limit_s:.1f} s (now {st['t_s']:.1f} s)\n"
+                                 f"mock: {st}\ndaemon: {daemon.status()}\n{daemon.proc.text()[-2500:]}")
+        time.sleep(period_s)
+
+
+def _daemon_up(daemon: Daemon) -> None:
+    while True:  # no wall-clock bound: a slow start on a loaded machine is not a failure, an exit is
+        if not daemon.proc.alive():
+            raise AssertionError(f"daemon exited:\n{daemon.proc.text()[-3000:]}")
+        try:
+            daemon.status()
+            return
+        except OSError:
+            time.sleep(0.2)
+
+
+class _Abort(Exception):
+    """The flight cannot go on as planned (the daemon left ``engaged``); it is landed and judged."""
+
+
+def _config(tmp: pathlib.Path, latency_s: float | None) -> pathlib.Path:
+    if latency_s is None:
+        return CONFIG
+    data = yaml.safe_load(CONFIG.read_text())
+    data["camera"]["latency_s"] = latency_s
+    path = tmp / f"light_quad_vo{round(latency_s * 1e3)}ms.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.fixture(scope="module", params=list(FLIGHTS))
+def flight(request, tmp_path_factory) -> Flight:
+    tmp = tmp_path_factory.mktemp(f"airframe-{request.param}")
+    mock = Mock(tmp, PARAMS, config=_config(tmp, FLIGHTS[request.param]), scenario=None)
+    daemon = None
+    out = Flight(request.param)
+    try:
+        while True:
+            if not mock.proc.alive():
+                raise AssertionError(f"mock exited:\n{mock.proc.text()[-3000:]}")
+            try:
+                st0 = mock.request({"cmd": "status"}, timeout_s=0.5)
+                break
+            except (OSError, ValueError):
+                time.sleep(0.2)
+        assert st0["airframe"] == "light_quad", st0
+        p0, yaw0 = np.array(st0["p_enu_m"]), float(euler_from_quat(st0["q_enu_flu"])[2])
+        daemon = Daemon(tmp, mock, DAEMON_EXTRA)
+        _daemon_up(daemon)
+        # VO forwarded and fused, origin set: the daemon can engage
+        _until(mock, daemon, "VO fused, origin set",
+               lambda s: s["estimate"]["ev_fusing"] and s["estimate"]["global_valid"] and daemon.status()["vo_ok"],
+               st0["t_s"] + 60.0)
+
+        r = daemon.request({"cmd": "engage", "takeoff": {"altitude_m": ALT_M, "ramp_s": 3.0}})
+        assert r["ok"], r
+        t = mock.status()["t_s"]
+        st = _until(mock, daemon, "take-off done",
+                    lambda s: (lambda d: d["mode"] == "engaged" and d["takeoff"] is None)(daemon.status()), t + 30.0)
+        ref = daemon.status()["ref_p_enu_m"]
+        holds = [Hold("nominal", st["t_s"], np.array(ref))]
+
+        def hold(h: Hold) -> None:
+            h.target_plant_m = mission_to_plant(h.target_mission_m, p0, yaw0)
+            engaged = lambda: daemon.status()["mode"] == "engaged"  # noqa: E731
+            s = _until(mock, daemon, f"{h.name} hold", lambda s: s["t_s"] >= h.t0_s + HOLD_S or not engaged(),
+                       h.t0_s + HOLD_S + 5.0)
+            d = daemon.status()
+            if d["mode"] != "engaged":
+                raise _Abort(f"{h.name} hold: at t = {s['t_s']:.1f} s the daemon is {d['mode']} (failsafe "
+                             f"{d['failsafe']}), the vehicle in {s['nav_state']}")
+            assert np.allclose(d["ref_p_enu_m"], h.target_mission_m, atol=1e-6), (h.name, d["ref_p_enu_m"])
+            h.t1_s, h.eps_hat_z = s["t_s"], float(d["eps_hat"][2])
+            out.holds[h.name] = h
+
+        try:
+            hold(holds[0])
+            r = mock.request({"cmd": "attach_payload", "mass_kg": PAYLOAD_FRACTION * st0["mass_kg"],
+                              "offset_flu_m": PAYLOAD_OFFSET_FLU_M})
+            assert r["ok"], r
+            hold(Hold("payload", r["t_s"], holds[0].target_mission_m))
+            r = mock.request({"cmd": "set_wind", "force_enu_n": WIND_FORCE_ENU_N, "gust_n": GUST_N,
+                              "gust_duration_s": GUST_DURATION_S, "gust_mean_interval_s": GUST_INTERVAL_S,
+                              "seed": WIND_SEED})
+            assert r["ok"], r
+            hold(Hold("payload+wind", r["t_s"], holds[0].target_mission_m))
+            target = holds[0].target_mission_m + np.array(JUMP_MISSION_M)
+            r = daemon.request({"cmd": "upload", "trajectory": {"type": "setpoint", "p_enu_m": target.tolist(),
+                                                                 "yaw_enu_rad": math.pi / 2}})
+            assert r["ok"] and r["started"], r
+            hold(Hold("jump", mock.status()["t_s"], target))
+        except _Abort as exc:
+            out.aborted = str(exc)
+        if daemon.status()["mode"] == "engaged":
+            r = daemon.request({"cmd": "land"})
+            assert r["ok"], r
+        t = mock.status()["t_s"]
+        out.landed = _until(mock, daemon, "landed and disarmed", lambda s: s["landed"] and not s["armed"], t + 40.0)
+        _until(mock, daemon, "daemon idle", lambda s: daemon.status()["mode"] == "idle", out.landed["t_s"] + 5.0)
+        out.daemon_final = daemon.status()
+    finally:
+        if daemon is not None:
+            out.log_tail = daemon.proc.text()[-3000:]
+            daemon.proc.stop()
+        try:
+            mock.request({"cmd": "shutdown"})
+            mock.proc.p.wait()  # the truth MCAP is finished on exit
+        except OSError:
+            pass
+        mock.proc.stop()
+    tr = read_truth(mock.truth)
+    out.truth = {
+        "t": np.array([m["t_s"] for m in tr]),
+        "p": np.array([m["p_enu_m"] for m in tr]),
+        "rpy": np.array([euler_from_quat(m["q_enu_flu"]) for m in tr]),
+        "mass": np.array([m["mass_kg"] for m in tr]),
+        "wind": np.array([m.get("wind_force_enu_n", [0.0, 0.0, 0.0]) for m in tr]),
+        "on_ground": np.array([m["on_ground"] for m in tr]),
+    }
+    out.status = read_truth(mock.truth, "/status")
+    out.hover_bare = st0["hover_thrust_norm"]
+    _print_table(out)
+    return out
+
+
+def _window(f: Flight, h: Hold) -> np.ndarray:
+    t = f.truth["t"]
+    return (t >= h.t1_s - EVAL_S) & (t < h.t1_s)  # (the next hold's event may share the last tick)
+
+
+def judge(f: Flight, name: str) -> dict:
+    """Ground-truth numbers of one hold over its judged window."""
+    assert name in f.holds, f"flight {f.name}: the {name} hold was not flown: {f.aborted}"
+    h = f.holds[name]
+    w = _window(f, h)
+    p, rpy = f.truth["p"][w], np.degrees(f.truth["rpy"][w])
+    d = p - h.target_plant_m[None, :]
+    amp = (rpy.max(axis=0) - rpy.min(axis=0)) / 2.0  # half peak-to-peak, deg
+    roll = rpy[:, 0] - rpy[:, 0].mean()
+    pitch = rpy[:, 1] - rpy[:, 1].mean()
+    dom = roll if amp[0] >= amp[1] else pitch
+    crossings = np.count_nonzero(np.diff(np.signbit(dom)))
+    span = f.truth["t"][w][-1] - f.truth["t"][w][0]
+    return {"rmse_m": float(math.sqrt(np.mean(np.sum(d * d, axis=1)))), "max_err_m": float(np.max(np.linalg.norm(d, axis=1))),
+            "roll_amp_deg": float(amp[0]), "pitch_amp_deg": float(amp[1]),
+            "osc_hz": crossings / (2.0 * span) if span > 0 else math.nan, "samples": int(np.count_nonzero(w)),
+            "mass_kg": float(np.median(f.truth["mass"][w])),
+            "wind_n": (float(np.linalg.norm(f.truth["wind"][w], axis=1).min()),
+                       float(np.linalg.norm(f.truth["wind"][w], axis=1).max())),
+            "eps_hat_z": h.eps_hat_z}
+
+
+def _print_table(f: Flight) -> None:
+    print(f"\nlight_quad, flight {f.name}: ground truth over the last {EVAL_S:g} s of each {HOLD_S:g} s hold "
+          f"(hover thrust bare {f.hover_bare:.3f}){'; ABORTED: ' + f.aborted if f.aborted else ''}:")
+    print("| hold | RMSE m | max err m | roll amp deg | pitch amp deg | osc Hz | mass kg | wind N min-max | eps_hat z |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name in HOLDS:
+        if name in f.holds:
+            j = judge(f, name)
+            print(f"| {name} | {j['rmse_m']:.4f} | {j['max_err_m']:.4f} | {j['roll_amp_deg']:.2f} | "
+                  f"{j['pitch_amp_deg']:.2f} | {j['osc_hz']:.2f} | {j['mass_kg']:.3f} | "
+                  f"{j['wind_n'][0]:.2f}-{j['wind_n'][1]:.2f} | {j['eps_hat_z']:.3f} |")
+
+
+def test_the_flight_is_what_it_claims(flight):
+    """The judged windows hold what they are said to: payload mass in the truth, the wind and a
+    gust in the windows that have them, OFFBOARD throughout, the daemon never in a failsafe."""
+    assert not flight.aborted, flight.aborted
+    m0 = judge(flight, "nominal")["mass_kg"]
+    assert m0 == pytest.approx(1.35)
+    for name in ("payload", "payload+wind", "jump"):
+        j = judge(flight, name)
+        assert j["mass_kg"] == pytest.approx(m0 * (1 + PAYLOAD_FRACTION)), (name, j)
+    assert judge(flight, "nominal")["wind_n"][1] == 0.0 and judge(flight, "payload")["wind_n"][1] == 0.0
+    for name in ("payload+wind", "jump"):
+        lo, hi = judge(flight, name)["wind_n"]
+        assert lo == pytest.approx(1.0) and hi > 1.0 + 0.6 * GUST_N, (name, lo, hi)
+    t_first, t_last = flight.holds["nominal"].t0_s, flight.holds["jump"].t1_s
+    modes = {m["nav_state"] for m in flight.status if t_first <= m["t_s"] <= t_last}
+    assert modes == {"Offboard"}, modes
+    assert all(m["failsafe"] == "NONE" for m in flight.status if t_first <= m["t_s"] <= t_last)
+    for name in HOLDS:
+        assert judge(flight, name)["samples"] >= 0.9 * EVAL_S * 100  # truth at 100 Hz
+
+
+@pytest.mark.parametrize("name", HOLDS)
+def test_hold_has_no_sustained_oscillation(flight, name):
+    j = judge(flight, name)
+    assert max(j["roll_amp_deg"], j["pitch_amp_deg"]) <= AMPLITUDE_MAX_DEG, (name, j)
+
+
+@pytest.mark.parametrize("name", HOLDS)
+def test_hold_rmse(flight, name):
+    j = judge(flight, name)
+    assert j["rmse_m"] <= RMSE_MAX_M, (name, j)
+
+
+def test_eps_hat_z_learns_the_hover_thrust_px4_was_not_told(flight):
+    """MPC_THR_HOVER stays at PX4's 0.5; by the end of each hold eps_hat[z] has reached the airframe's
+    hover thrust: 0.63 bare, 0.73 with the payload (the thrust curve at the laden weight)."""
+    from sitl_mock.config import load_config
+    from sitl_mock.plant import PlantParams
+
+    pp = PlantParams(**load_config(CONFIG).airframe)
+    laden = pp.thrust_norm_from_n(pp.mass_kg * (1 + PAYLOAD_FRACTION) * pp.gravity_m_s2)
+    for name in HOLDS:
+        assert name in flight.holds, f"flight {flight.name}: the {name} hold was not flown: {flight.aborted}"
+        truth = flight.hover_bare if name == "nominal" else laden
+        assert abs(-flight.holds[name].eps_hat_z - truth) <= 0.05, (name, flight.holds[name].eps_hat_z, truth)
+
+
+def test_lands_and_disarms(flight):
+    assert flight.landed is not None and flight.landed["landed"] and not flight.landed["armed"]
+    assert flight.daemon_final["mode"] == "idle", flight.daemon_final
+    t = flight.truth["t"]
+    after = t >= flight.landed["t_s"]
+    assert after.any() and flight.truth["on_ground"][after].all()
+    assert flight.truth["p"][after][:, 2].max() < 0.05

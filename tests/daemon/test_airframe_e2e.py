@@ -243,7 +243,9 @@ def judge(f: Flight, name: str) -> dict:
 
 def _print_table(f: Flight) -> None:
     print(f"\nlight_quad, flight {f.name}: ground truth over the last {EVAL_S:g} s of each {HOLD_S:g} s hold "
-          f"(hover thrust bare {f.hover_bare:.3f}){'; ABORTED: ' + f.aborted if f.aborted else ''}:")
+          f"(hover thrust bare {f.hover_bare:.3f}){'; ABORTED: ' + f.aborted if f.aborted else ''}; mock lost "
+          f"{f.landed['lost_s'] if f.landed else float('nan'):.3f} s to load, daemon missed "
+          f"{f.daemon_final['missed_deadlines'] if f.daemon_final else -1} deadlines):")
     print("| hold | RMSE m | max err m | roll amp deg | pitch amp deg | osc Hz | mass kg | wind N min-max | eps_hat z |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name in HOLDS:

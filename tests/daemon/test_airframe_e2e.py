@@ -6,10 +6,13 @@ loopback, judged by the mock's ground truth (its truth MCAP), not by the daemon'
 Two flights (FLIGHTS: the camera's latency as shipped, 5 ms, and at 60 ms), each (simulated time,
 from the mock's clock): take-off to 1 m, hold; a 25 % payload hung 6.7 cm off-centre attached in
 flight, hold; wind 1 N steady + 0.5 N gusts switched on (control endpoint set_wind), hold; a
-0.5 m setpoint jump, hold; land. Every hold lasts HOLD_S and is judged over its last EVAL_S
-(after the transient): roll/pitch amplitude (half peak-to-peak) <= 3 deg and position RMSE
-<= 5 cm; the vehicle lands and disarms. The tests below judge what each flight left behind; the
-fixture prints the numbers (run with -s to see the table). Each flight is ~75 s of real time.
+0.5 m setpoint jump with a 90 deg yaw turn, hold; land. Each hold lasts HOLD_S (long enough for
+the x/y integrator to learn the steady disturbance its event brings) and is judged over its last
+EVAL_S: roll/pitch amplitude (half peak-to-peak) <= 3 deg and position RMSE <= 5 cm; the
+transient after each event is judged too (peak error printed, re-settled within 5 cm before the
+judged window); the vehicle lands and disarms. The tests below judge what each flight left
+behind; the fixture prints the numbers (run with -s to see the table). Each flight is ~2 min of
+real time.
 
 Waits are on events (the daemon's and the mock's state), bounded in the vehicle's simulated time,
 never by the wall clock.
@@ -42,18 +45,28 @@ ALT_M = 1.0
 PAYLOAD_FRACTION = 0.25
 PAYLOAD_OFFSET_FLU_M = [0.06, 0.03, -0.03]  # 6.7 cm off the vertical axis (7.3 cm from the centre of mass)
 WIND_FORCE_ENU_N = [0.8, -0.6, 0.0]  # 1 N steady, from the north-west
-GUST_N, GUST_DURATION_S, GUST_INTERVAL_S, WIND_SEED = 0.5, 2.0, 4.0, 0  # seed 0: a gust in each judged window
+GUST_N, GUST_DURATION_S, GUST_INTERVAL_S, WIND_SEED = 0.5, 2.0, 4.0, 6
+# seed 6: the lowest seed whose gusts peak inside both judged windows of the holds with wind (HOLD_S below):
+# gusts start 22.6, 27.0, 30.0, 31.0, 31.2, 31.9, 36.0, 43.0, 44.4, 45.8, 51.8, 53.1, 54.5, 54.7 s after the
+# wind is switched on (the jump hold's window, 50-55 s, has four)
 JUMP_MISSION_M = [0.5, 0.0, 0.0]
 
 #: The flights: configs/mock/light_quad.yaml as shipped (camera latency 5 ms), and the same with the
 #: camera's latency at 60 ms (the field report's "VO latency 60 ms" row; issue 9 item 3 asks 10-80 ms).
 FLIGHTS = {"vo_5ms": None, "vo_60ms": 0.060}
 
-HOLD_S = 15.0  # simulated seconds per hold
+#: simulated seconds per hold. A hold that introduces a steady disturbance lasts long enough for the
+#: x/y integrator (Ki = Xi / rho2 ~ 0.2 /s^2, bounded by the 45 deg phase-margin floor) to learn it:
+#: the payload's tilt bias and the wind's 0.6 m/s^2; the transient is judged separately (peak error,
+#: time to re-settle within RMSE_MAX_M, TRANSIENT_HOLDS).
+#: The jump turns the yaw by 90 deg: the payload's off-centre torque, a tilt bias fixed in the body,
+#: then points another way in the world, and the x/y integrator has to learn it again.
+HOLD_S = {"nominal": 15.0, "payload": 20.0, "payload+wind": 30.0, "jump": 25.0}
 EVAL_S = 5.0  # judged: the last EVAL_S of each hold
 AMPLITUDE_MAX_DEG = 3.0
 RMSE_MAX_M = 0.05
 HOLDS = ("nominal", "payload", "payload+wind", "jump")
+TRANSIENT_HOLDS = ("payload", "payload+wind", "jump")  # the holds that begin with an event
 
 
 @dataclass
@@ -154,8 +167,8 @@ def flight(request, tmp_path_factory) -> Flight:
         def hold(h: Hold) -> None:
             h.target_plant_m = mission_to_plant(h.target_mission_m, p0, yaw0)
             engaged = lambda: daemon.status()["mode"] == "engaged"  # noqa: E731
-            s = _until(mock, daemon, f"{h.name} hold", lambda s: s["t_s"] >= h.t0_s + HOLD_S or not engaged(),
-                       h.t0_s + HOLD_S + 5.0)
+            s = _until(mock, daemon, f"{h.name} hold", lambda s: s["t_s"] >= h.t0_s + HOLD_S[h.name] or not engaged(),
+                       h.t0_s + HOLD_S[h.name] + 5.0)
             d = daemon.status()
             if d["mode"] != "engaged":
                 raise _Abort(f"{h.name} hold: at t = {s['t_s']:.1f} s the daemon is {d['mode']} (failsafe "
@@ -241,8 +254,44 @@ def judge(f: Flight, name: str) -> dict:
             "eps_hat_z": h.eps_hat_z}
 
 
+SETTLED_FOR_S = 2.0  # "re-settled": within RMSE_MAX_M for this long without a break (a gust lasts 2 s)
+
+
+def transient(f: Flight, name: str) -> dict:
+    """Ground truth from the hold's event (payload attached, wind on, setpoint jumped) to its end:
+    the peak position error (m; also its horizontal and vertical parts), when it came (s after the
+    event), ``settle_s``: the first time after the peak (s after the event) from which the error
+    stays within RMSE_MAX_M for SETTLED_FOR_S (inf if never), and ``within_to_end_s``: the time from
+    which it stays within RMSE_MAX_M to the end of the hold (inf if outside at the end; a gust may
+    push it out again after settle_s). For the jump the error is to the new setpoint."""
+    assert name in f.holds, f"flight {f.name}: the {name} hold was not flown: {f.aborted}"
+    h = f.holds[name]
+    t = f.truth["t"]
+    w = (t >= h.t0_s) & (t < h.t1_s)
+    tt = t[w] - h.t0_s
+    d = f.truth["p"][w] - h.target_plant_m[None, :]
+    err = np.linalg.norm(d, axis=1)
+    i = int(np.argmax(err))
+    inside = err <= RMSE_MAX_M
+    settle, start = math.inf, None
+    for k in range(i, len(err)):
+        if inside[k]:
+            start = k if start is None else start
+            if tt[k] - tt[start] >= SETTLED_FOR_S:
+                settle = float(tt[start])
+                break
+        else:
+            start = None
+    out = np.nonzero(~inside)[0]
+    to_end = math.inf if len(out) and out[-1] == len(err) - 1 else (float(tt[out[-1] + 1]) if len(out) else 0.0)
+    return {"peak_m": float(err[i]), "peak_xy_m": float(np.linalg.norm(d[:, :2], axis=1).max()),
+            "peak_z_m": float(np.abs(d[:, 2]).max()), "peak_at_s": float(tt[i]), "settle_s": settle,
+            "within_to_end_s": to_end, "hold_s": float(tt[-1])}
+
+
 def _print_table(f: Flight) -> None:
-    print(f"\nlight_quad, flight {f.name}: ground truth over the last {EVAL_S:g} s of each {HOLD_S:g} s hold "
+    print(f"\nlight_quad, flight {f.name}: ground truth over the last {EVAL_S:g} s of each hold "
+          f"({', '.join(f'{k} {v:g} s' for k, v in HOLD_S.items())}) "
           f"(hover thrust bare {f.hover_bare:.3f}){'; ABORTED: ' + f.aborted if f.aborted else ''}; mock lost "
           f"{f.landed['lost_s'] if f.landed else float('nan'):.3f} s to load, daemon missed "
           f"{f.daemon_final['missed_deadlines'] if f.daemon_final else -1} deadlines):")
@@ -254,6 +303,15 @@ def _print_table(f: Flight) -> None:
             print(f"| {name} | {j['rmse_m']:.4f} | {j['max_err_m']:.4f} | {j['roll_amp_deg']:.2f} | "
                   f"{j['pitch_amp_deg']:.2f} | {j['osc_hz']:.2f} | {j['mass_kg']:.3f} | "
                   f"{j['wind_n'][0]:.2f}-{j['wind_n'][1]:.2f} | {j['eps_hat_z']:.3f} |")
+    print(f"transients (s after the event; re-settled: within {RMSE_MAX_M * 100:g} cm for {SETTLED_FOR_S:g} s; "
+          f"then within {RMSE_MAX_M * 100:g} cm to the hold's end from):")
+    print("| hold | peak err m | peak x/y m | peak z m | peak at s | re-settled at s | within to end from s | hold s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name in TRANSIENT_HOLDS:
+        if name in f.holds:
+            j = transient(f, name)
+            print(f"| {name} | {j['peak_m']:.4f} | {j['peak_xy_m']:.4f} | {j['peak_z_m']:.4f} | {j['peak_at_s']:.1f} | "
+                  f"{j['settle_s']:.1f} | {j['within_to_end_s']:.1f} | {j['hold_s']:.1f} |")
 
 
 def test_the_flight_is_what_it_claims(flight):
@@ -287,6 +345,15 @@ def test_hold_has_no_sustained_oscillation(flight, name):
 def test_hold_rmse(flight, name):
     j = judge(flight, name)
     assert j["rmse_m"] <= RMSE_MAX_M, (name, j)
+
+
+@pytest.mark.parametrize("name", TRANSIENT_HOLDS)
+def test_hold_resettles_after_its_event(flight, name):
+    """After the payload attaches, the wind starts or the setpoint jumps, the error comes back within
+    RMSE_MAX_M (for SETTLED_FOR_S without a break) before the judged window begins (the hold's last
+    EVAL_S)."""
+    j = transient(flight, name)
+    assert j["settle_s"] <= HOLD_S[name] - EVAL_S, (name, j)
 
 
 def test_eps_hat_z_learns_the_hover_thrust_px4_was_not_told(flight):

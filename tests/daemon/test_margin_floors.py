@@ -60,7 +60,7 @@ def test_preflight_rows_and_run_refusal_name_channel_margin_and_shortfall():
     assert "phase margin 45.1 deg < 60 deg floor (short by 14.9 deg)" in bad[0].value, bad[0].value
     p = _cli("run", "--config", str(SITL), "--set", "margins.phase_min_deg=60", "--check")
     assert p.returncode == 2
-    assert "refusing" in p.stderr and "margins xy" in p.stderr and "short by 14.5 deg" in p.stderr, p.stderr
+    assert "refusing" in p.stderr and "margins xy" in p.stderr and "short by 14.9 deg" in p.stderr, p.stderr
     ok = _cli("run", "--config", str(SITL), "--check")
     assert ok.returncode == 0, ok.stderr
 

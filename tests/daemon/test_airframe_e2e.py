@@ -146,13 +146,18 @@ def flight(request, tmp_path_factory) -> Flight:
             except (OSError, ValueError):
                 time.sleep(0.2)
         assert st0["airframe"] == "light_quad", st0
-        p0, yaw0 = np.array(st0["p_enu_m"]), float(euler_from_quat(st0["q_enu_flu"])[2])
+        # the mission frame is the VIO world: the vehicle's start pose turned by the camera's frame heading
+        p0 = np.array(st0["p_enu_m"])
+        yaw0 = float(euler_from_quat(st0["q_enu_flu"])[2]) + math.radians(st0["camera"]["frame_yaw_deg"])
         daemon = Daemon(tmp, mock, DAEMON_EXTRA)
         _daemon_up(daemon)
         # VO forwarded and fused, origin set: the daemon can engage
         _until(mock, daemon, "VO fused, origin set",
                lambda s: s["estimate"]["ev_fusing"] and s["estimate"]["global_valid"] and daemon.status()["vo_ok"],
                st0["t_s"] + 60.0)
+        # the camera stamps on its own clock: engage only once the daemon's mapping has converged
+        _until(mock, daemon, "VO clock mapping converged", lambda s: daemon.status()["vo_clock"]["converged"],
+               mock.status()["t_s"] + 30.0)
 
         r = daemon.request({"cmd": "engage", "takeoff": {"altitude_m": ALT_M, "ramp_s": 3.0}})
         assert r["ok"], r
@@ -346,7 +351,7 @@ def test_hold_has_no_sustained_oscillation(flight, name):
 #: linearised loop the gust RMSE is 0.100-0.116 m along the whole feasible frontier (scripts/tune_position.py),
 #: and PX4's own position gains, 11 deg below the floor, reach 0.073 m. Not reachable within the floors.
 GUST_BOUND = pytest.mark.xfail(strict=True, reason=(
-    "gust-driven: two 0.5 N gusts in the jump hold's judged window give 7.2-7.6 cm RMSE and no 2 s within 5 cm; "
+    "gust-driven: two 0.5 N gusts in the jump hold's judged window give 7.2-9.5 cm RMSE (9.5 with the camera world 30 deg off) and no 2 s within 5 cm; "
     "gust rejection is set by the crossover, bounded to ~2 rad/s by the 45 deg phase-margin floor (linearised "
     "loop: 0.10-0.12 m gust RMSE on the whole feasible frontier; PX4's own gains, at 34 deg, 0.073 m)"))
 HOLDS_GUSTED_JUMP = [pytest.param(n, marks=GUST_BOUND) if n == "jump" else n for n in HOLDS]

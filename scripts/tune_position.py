@@ -49,8 +49,11 @@ def sim_disturbance(loop: M.Loop, dist, t_end_s: float) -> tuple[np.ndarray, np.
     big[:n, :n], big[:n, n] = a * h, b * h
     e = M._expm(big)
     ad, bd = e[:n, :n], e[:n, n]
-    di = M._expm(np.array([[0.0, 0.0, 0.0], [h, 0.0, 0.0], [0.0, 0.0, 0.0]]) + np.array([[0, 0, h], [0, 0, 0], [0, 0, 0.0]]))
-    ad2, bd2 = di[:2, :2], di[:2, 2]  # double integrator [v, p], input the disturbance
+    # the disturbance's own double integrator, state [v, p], input the acceleration (exact at h)
+    big2 = np.zeros((3, 3))
+    big2[1, 0], big2[0, 2] = h, h  # p_dot = v, v_dot = d
+    di = M._expm(big2)
+    ad2, bd2 = di[:2, :2], di[:2, 2]
     cv = c @ a
     lag = int(round(loop.vo_latency_s / h))
     lin, m, g = loop.lin, loop.m, loop.gain

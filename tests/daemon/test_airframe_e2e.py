@@ -11,7 +11,7 @@ the x/y integrator to learn the steady disturbance its event brings) and is judg
 EVAL_S: roll/pitch amplitude (half peak-to-peak) <= 3 deg and position RMSE <= 5 cm; the
 transient after each event is judged too (peak error printed, re-settled within 5 cm before the
 judged window); the vehicle lands and disarms. The tests below judge what each flight left
-behind; the fixture prints the numbers (run with -s to see the table). Each flight is ~2 min of
+behind; the fixture prints the numbers (run with -s to see the table). Each flight is ~95 s of
 real time.
 
 Waits are on events (the daemon's and the mock's state), bounded in the vehicle's simulated time,

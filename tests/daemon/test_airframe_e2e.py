@@ -345,7 +345,7 @@ def test_hold_has_no_sustained_oscillation(flight, name):
 
 
 #: The jump hold is judged over a window with two 0.5 N gusts (seed 6) after a setpoint jump. Measured
-#: (README "Robust gains"): RMSE 7.2-7.6 cm, the error swinging about -5 / +10 cm with the gusts around a
+#: (README "Robust gains"): RMSE 7.2-9.5 cm, the error swinging about -5 / +10 cm with the gusts around a
 #: setpoint the integrator holds on average, never 2 s within 5 cm. That part of the error is the loop's
 #: gust rejection, set by its crossover, which the 45 deg phase-margin floor bounds to ~2 rad/s: on the
 #: linearised loop the gust RMSE is 0.100-0.116 m along the whole feasible frontier (scripts/tune_position.py),

@@ -1,4 +1,4 @@
-"""Flight metrics and plots from the daemon's MCAP (``/loop`` and ``/events``, companion.recorder).
+"""Flight metrics and plots from the daemon's MCAP (``/loop`` and ``/events``, companion.daemon.recorder).
 
 `load_run` reads one or more files of a run (rotated files in order), `metrics` computes what
 a flight is judged by, `plot` draws position vs reference, thrust and eps_hat. Used by
@@ -26,7 +26,7 @@ from typing import Iterable
 
 import numpy as np
 
-from companion.recorder import read_mcap
+from companion.daemon.recorder import read_mcap
 
 _NO_FAILSAFE = ("", "none", "ok", None)
 

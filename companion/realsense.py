@@ -14,7 +14,7 @@ forward, y left, z up, and the camera body FLU, so with ``M`` the axis change
     p_vio = M p_t265,  v_vio = M v_t265,  R_vio_cam = M R_t265 M^T,  omega_cam = R_vio_cam^T M omega_t265
 
 Clock: the frame's timestamp (milliseconds, in whatever domain the device reports: its own
-hardware clock or librealsense's "global time") is the sender's clock; `companion.vo_clock`
+hardware clock or librealsense's "global time") is the sender's clock; `companion.daemon.vo_clock`
 maps it one way onto CLOCK_MONOTONIC, so the datagram's ``capture_time_us`` is on this
 machine's clock (the daemon's default ``vo.udp.clock: monotonic``).
 
@@ -32,7 +32,7 @@ import numpy as np
 
 from companion import vo
 from companion.frames import quat_normalize, quat_to_rot, rot_to_quat
-from companion.vo_clock import VoClock
+from companion.daemon.vo_clock import VoClock
 
 #: T265 axes (x right, y up, z back) -> the project's VIO/FLU axes (x forward, y left, z up).
 M_VIO_T265 = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])

@@ -37,7 +37,7 @@ from typing import Callable
 
 import numpy as np
 
-from companion.control.px4_like import (
+from sitl_mock.world.px4_like import (
     AttitudeLoop,
     HoverThrustParams,
     PositionControl,

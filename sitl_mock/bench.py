@@ -42,7 +42,7 @@ def run(speed: float, duration_s: float, vision: bool, extra: list[str]) -> dict
         if conn.wait_heartbeat(timeout=15) is None:
             raise RuntimeError("no HEARTBEAT from sitl-mock")
         from companion import vo
-        from companion.vo_clock import VoClock
+        from companion.daemon.vo_clock import VoClock
 
         vo_clock = VoClock("sender")
 

@@ -67,7 +67,7 @@ class SenderClock:
 
 @dataclass(frozen=True)
 class CameraFaults:
-    """Fault schedule from a scenario (``sitl_mock.scenario.CameraSpec``) in simulation time."""
+    """Fault schedule from a scenario (``sitl_mock.world.scenario.CameraSpec``) in simulation time."""
 
     dropouts: tuple[tuple[float, float], ...] = ()  # (start_s, duration_s)
     relocalisations: tuple[tuple[float, tuple[float, float, float], float], ...] = ()  # (t_s, jump_enu_m, yaw)

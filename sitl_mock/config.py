@@ -257,7 +257,7 @@ def parse_airframe(src: str, data: Any) -> tuple[str, dict[str, Any]]:
     THR_MDL_FAC curve, :meth:`PlantParams.thrust_norm_from_n`, keys it does not set at the
     PlantParams defaults) must lie in :data:`HOVER_THRUST_RANGE`.
     """
-    from sitl_mock.plant import PlantParams
+    from sitl_mock.world.plant import PlantParams
 
     d = _mapping(src, "airframe", data, {"name", *AIRFRAME_RANGES})
     name = d.pop("name", "")

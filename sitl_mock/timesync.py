@@ -7,13 +7,13 @@ from the answers. ``sync_stamp`` converts a remote time to the vehicle's clock o
 filter has *converged* (500 samples, i.e. about 50 s at 10 Hz); before that PX4 stamps the
 message with its arrival time, exactly as here.
 
-The filter itself is the companion's port of the same PX4 code (companion.vo_clock.TimesyncFilter,
+The filter itself is the companion's port of the same PX4 code (companion.daemon.vo_clock.TimesyncFilter,
 which maps a VIO sender's clock the same way): one implementation for both ends of the link.
 """
 
 from __future__ import annotations
 
-from companion.vo_clock import TimesyncFilter
+from companion.daemon.vo_clock import TimesyncFilter
 
 
 class Timesync(TimesyncFilter):

@@ -1,6 +1,6 @@
 """`companion bench loop`: the daemon's full loop in microseconds, period jitter, and send cost vs MAVSDK.
 
-- ``step_us``: `companion.loop.control_step` alone (position Neural-FxSMC + Sec III + frame out);
+- ``step_us``: `companion.daemon.loop.control_step` alone (position Neural-FxSMC + Sec III + frame out);
 - ``loop_us``: one whole loop as the daemon runs it: decode a camera datagram, convert, gate,
   update the estimate, control step, encode and send SET_ATTITUDE_TARGET over UDP loopback, and
   queue the /loop record to a running MCAP recorder (its writer thread runs concurrently);
@@ -29,7 +29,7 @@ NAME = "loop"
 HELP = "full daemon loop (VO decode, control step, send, record): us p50/p99, jitter at 100/250 Hz, pymavlink vs MAVSDK send"
 
 
-from companion.daemon import SWITCH_INTERVAL_S  # noqa: E402
+from companion.daemon.app import SWITCH_INTERVAL_S  # noqa: E402
 
 
 def add_arguments(p) -> None:
@@ -136,11 +136,11 @@ def run(args) -> dict:
     from companion.config import load_controller_config
     from companion.control.cascade import PositionCascade, Reference
     from companion.control.neural_fxsmc import NeuralFxSMCState
-    from companion.estimate import Estimate
-    from companion.link import Link
-    from companion.loop import control_step
-    from companion.recorder import Recorder
-    from companion.vo_sources import CameraMount, VoGate, pose_from_datagram
+    from companion.daemon.estimate import Estimate
+    from companion.daemon.link import Link
+    from companion.daemon.loop import control_step
+    from companion.daemon.recorder import Recorder
+    from companion.daemon.vo_sources import CameraMount, VoGate, pose_from_datagram
 
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     cfg = load_controller_config(os.path.join(root, "configs", "vehicle.yaml"))
@@ -148,7 +148,7 @@ def run(args) -> dict:
     s = cascade.snapshot()
     cascade.restore(NeuralFxSMCState(s.w_hat, np.array([0.0, 0.0, -0.5]), s.centres))
     n = args.iterations
-    sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the daemon does (companion.daemon)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the daemon does (companion.daemon.app)
     load = os.getloadavg()
     print(f"bench loop: {n} iterations, load average {load[0]:.2f}", file=sys.stderr)
 
@@ -262,7 +262,7 @@ def run(args) -> dict:
 
 def _jitter(rate: int, spin_s: float, seconds: float, full_loop) -> dict:
     """Lateness of each loop start after its absolute deadline (ms), running the full loop."""
-    from companion.loop import FixedRateScheduler
+    from companion.daemon.loop import FixedRateScheduler
 
     lateness = []
 

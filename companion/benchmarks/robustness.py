@@ -3,7 +3,7 @@
 Each case (``companion/robustness/family.py``: mass, hover thrust, thrust curve, motor lag,
 inertia, PX4 gains, VO latency and rate, an off-centre payload attached in flight, wind with
 gusts) flies take-off, holds, three 0.5 m jumps, a circle and a final hold through
-``companion.sim`` with the PX4-like inner loop, for Neural-FxSMC (``--config``, default
+``sitl_mock.world.offline`` with the PX4-like inner loop, for Neural-FxSMC (``--config``, default
 configs/vehicle.yaml), FxSMC and the PX4-style cascade, and is judged from the true state
 (``companion/robustness/judge.py``: crash, divergence, sustained oscillation; hold and circle
 RMSE). Cases run on ``--workers`` local processes (default: the core count) or, with

@@ -59,7 +59,7 @@ def analyse(path: pathlib.Path, args) -> dict:
     """The margins of one file at the command's conditions, and (daemon file) at its floors."""
     daemon = None
     if _is_daemon_file(path):
-        from companion.daemon_config import load_daemon_config  # noqa: PLC0415
+        from companion.daemon.config import load_daemon_config  # noqa: PLC0415
 
         daemon = load_daemon_config(path)
         cfg = daemon.controller

@@ -21,7 +21,7 @@ def register(subparsers) -> None:
 
 
 async def _run(cfg, listen_s: float):
-    from companion.daemon import Daemon
+    from companion.daemon.app import Daemon
 
     d = Daemon(cfg)
     await d.start(serve=False)
@@ -38,7 +38,7 @@ async def _run(cfg, listen_s: float):
 
 
 def main(args) -> int:
-    from companion import preflight as pf
+    from companion.daemon import preflight as pf
     from companion.commands.run import load_config, refuse_low_margins
 
     cfg = load_config(args, "preflight")

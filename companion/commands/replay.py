@@ -30,9 +30,9 @@ def replay(path: str) -> dict:
     from companion.config import parse_controller_config
     from companion.control.cascade import PositionCascade, Reference
     from companion.control.neural_fxsmc import NeuralFxSMCState
-    from companion.estimate import EstimateState
-    from companion.loop import control_step
-    from companion.recorder import read_mcap
+    from companion.daemon.estimate import EstimateState
+    from companion.daemon.loop import control_step
+    from companion.daemon.recorder import read_mcap
 
     c = read_mcap(path)
     meta = c.metadata.get("config")

@@ -29,7 +29,7 @@ def register(subparsers) -> None:
 def load_config(args, prog: str):
     """The daemon configuration of ``--config`` with ``--set`` overrides, or None (error on stderr)."""
     from companion.config import ConfigError
-    from companion.daemon_config import load_daemon_config
+    from companion.daemon.config import load_daemon_config
 
     try:
         return load_daemon_config(args.config, _overrides(args.set))
@@ -41,7 +41,7 @@ def load_config(args, prog: str):
 def refuse_low_margins(cfg, prog: str) -> bool:
     """True (and the reason on stderr) when the controller's margins fall below the daemon file's
     floors (``margins.*``): which margin, on which channel, by how much."""
-    from companion import preflight as pf
+    from companion.daemon import preflight as pf
 
     bad = [c for c in pf.margin_checks(cfg) if not c.ok]
     for c in bad:
@@ -60,7 +60,7 @@ def main(args) -> int:
     if args.check:
         print(f"{args.config}: OK (controller {cfg.controller_path}, {cfg.rate_hz:g} Hz, link {cfg.link.url})")
         return 0
-    from companion.daemon import Daemon
+    from companion.daemon.app import Daemon
 
     asyncio.run(Daemon(cfg).run())
     return 0

@@ -6,7 +6,7 @@ import json
 import pathlib
 import sys
 
-from companion import sim
+from sitl_mock.world import offline as sim
 
 
 def register(subparsers) -> None:

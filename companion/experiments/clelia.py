@@ -1,6 +1,6 @@
 """`companion paper clelia`: Sec IV-B, a Clelia curve on eq (13) with the paper's d_j.
 
-CSMC [1], CSMC+NN and Neural-FxSMC (``companion.control.baselines``, ``companion.sim``) fly the
+CSMC [1], CSMC+NN and Neural-FxSMC (``companion.control.baselines``, ``sitl_mock.world.offline``) fly the
 same scenario (``configs/scenarios/clelia_dj.yaml``: eq 13 as printed, J_r = 0.016, d_j of
 Sec IV-B on all six channels, the Clelia curve of ``companion.trajectory`` from rest at its south
 pole, the origin). Only the position controller differs; the inner loop is the paper's attitude
@@ -23,7 +23,7 @@ import pathlib
 
 import numpy as np
 
-from sitl_mock.scenario import SCENARIO_DIR, load_scenario
+from sitl_mock.world.scenario import SCENARIO_DIR, load_scenario
 
 NAME = "clelia"
 HELP = "Sec IV-B: Clelia curve with d_j: tracking RMSE and chattering of CSMC, CSMC+NN, Neural-FxSMC"
@@ -37,7 +37,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> dict:
-    from companion import sim
+    from sitl_mock.world import offline as sim
 
     sc = load_scenario(SCENARIO_DIR / "clelia_dj.yaml")
     out, details = {}, {}

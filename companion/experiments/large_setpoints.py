@@ -23,7 +23,7 @@ import pathlib
 
 import numpy as np
 
-from sitl_mock.scenario import SCENARIO_DIR, load_scenario
+from sitl_mock.world.scenario import SCENARIO_DIR, load_scenario
 
 NAME = "large-setpoints"
 HELP = "Sec IV-A: large setpoints from the origin on eq (13): reached, peaks, eps_hat[z], saturation"
@@ -43,7 +43,7 @@ def add_arguments(parser) -> None:
 def run(args) -> dict:
     from dataclasses import replace
 
-    from companion import sim
+    from sitl_mock.world import offline as sim
 
     base = load_scenario(SCENARIO_DIR / "large_setpoints.yaml")
     rows, extras, peaks, traces = [], [], {"thr": 0.0, "thr_cmd": 0.0, "tq": 0.0, "tq_cmd": 0.0}, []

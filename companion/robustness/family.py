@@ -2,8 +2,8 @@
 
 A case is a pure function of ``(seed, index)``: its parameters come from
 ``numpy.random.default_rng([seed, index])`` in a fixed order, so any case can be re-drawn alone.
-:func:`case_scenario` turns the parameters into a scenario mapping (``sitl_mock.scenario`` keys
-plus the ``controller:`` loop settings of ``companion.sim``) that ``companion sim`` flies.
+:func:`case_scenario` turns the parameters into a scenario mapping (``sitl_mock.world.scenario`` keys
+plus the ``controller:`` loop settings of ``sitl_mock.world.offline``) that ``companion sim`` flies.
 
 Ranges (uniform unless stated; docs/simulation.md "Robustness sweep"):
 
@@ -44,7 +44,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-G_M_S2 = 9.8  # the plant's default gravity (sitl_mock.plant.PlantParams)
+G_M_S2 = 9.8  # the plant's default gravity (sitl_mock.world.plant.PlantParams)
 J_F450_KG_M2 = (0.01676, 0.01676, 0.02314)
 LOADED_HOVER_MAX = 0.8
 WIND_DRAG_N_S_M = 0.35

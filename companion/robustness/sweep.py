@@ -1,7 +1,7 @@
 """Run the robustness sweep: cases on local processes or a Ray cluster, then the summary.
 
 :func:`run_case` flies one case (``family.case_scenario``) with every controller through
-``companion.sim`` (PX4-like inner loop) and judges it (``judge.judge``); it depends only on its
+``sitl_mock.world.offline`` (PX4-like inner loop) and judges it (``judge.judge``); it depends only on its
 arguments, so the backends (:func:`run_cases`: in-process for one worker,
 ``concurrent.futures.ProcessPoolExecutor`` for more, Ray tasks with ``ray_address``) give the
 same results, gathered in case order. :func:`summarise` builds the JSON of
@@ -33,9 +33,9 @@ WORST_PER_CONTROLLER = 3
 def run_case(seed: int, index: int, controllers: Iterable[str] = CONTROLLERS,
              config: str | pathlib.Path = DEFAULT_CONFIG) -> dict:
     """Fly case ``index`` of ``seed`` with each controller; returns its parameters and verdicts."""
-    from companion import sim  # noqa: PLC0415 (a worker imports it once)
+    from sitl_mock.world import offline as sim  # noqa: PLC0415 (a worker imports it once)
     from companion.config import load_controller_config  # noqa: PLC0415
-    from sitl_mock.scenario import Scenario  # noqa: PLC0415
+    from sitl_mock.world.scenario import Scenario  # noqa: PLC0415
 
     params = family.sample_case(seed, index)
     sc = Scenario.from_dict(family.case_scenario(seed, index, params), f"robustness seed {seed} case {index}")

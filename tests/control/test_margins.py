@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from companion.control import margins as M
-from companion.control.px4_like import AttitudeLoop
+from sitl_mock.world.px4_like import AttitudeLoop
 
 LOOPS = {
     "px4-inner": M.Loop(M.Linearised(c1=1.0, k2=0.8, lam=3.0, ki=0.3), 1.0, M.PX4AttitudeModel(), 0.05, 0.01),
@@ -85,7 +85,7 @@ def test_routh_hurwitz_agrees_with_the_roots():
 
 
 def test_px4_attitude_model_matches_px4_like_on_a_rigid_body():
-    """theta_d = A sin(w t) into companion.control.px4_like.AttitudeLoop (250 Hz) on a rigid body
+    """theta_d = A sin(w t) into sitl_mock.world.px4_like.AttitudeLoop (250 Hz) on a rigid body
     (J theta_ddot = torque, 1 kHz): gain and phase of theta at w agree with PX4AttitudeModel."""
     J = (0.01676, 0.01676, 0.02314)
     loop = AttitudeLoop(J, torque_limit_nm=100.0)

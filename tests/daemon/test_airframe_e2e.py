@@ -377,7 +377,7 @@ def test_eps_hat_z_learns_the_hover_thrust_px4_was_not_told(flight):
     """MPC_THR_HOVER stays at PX4's 0.5; by the end of each hold eps_hat[z] has reached the airframe's
     hover thrust: 0.63 bare, 0.73 with the payload (the thrust curve at the laden weight)."""
     from sitl_mock.config import load_config
-    from sitl_mock.plant import PlantParams
+    from sitl_mock.world.plant import PlantParams
 
     pp = PlantParams(**load_config(CONFIG).airframe)
     laden = pp.thrust_norm_from_n(pp.mass_kg * (1 + PAYLOAD_FRACTION) * pp.gravity_m_s2)

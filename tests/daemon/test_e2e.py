@@ -25,7 +25,7 @@ import pytest
 
 from companion import vo
 from companion.frames import euler_from_quat
-from companion.recorder import read_mcap
+from companion.daemon.recorder import read_mcap
 from tests.daemon.harness import Daemon, Mock, Pilot, mission_to_plant, rmse, truth_window, wait_for
 
 pytestmark = pytest.mark.e2e

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion.link import Link
+from companion.daemon.link import Link
 
 
 @pytest.fixture()

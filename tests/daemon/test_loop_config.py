@@ -11,10 +11,10 @@ import pytest
 
 from companion.config import ConfigError, load_controller_config
 from companion.control.cascade import PositionCascade, Reference
-from companion.daemon_config import load_daemon_config
-from companion.estimate import EstimateState
+from companion.daemon.config import load_daemon_config
+from companion.daemon.estimate import EstimateState
 from companion.frames import euler_from_quat, q_enu_flu_from_q_ned_frd
-from companion.loop import CommandSlot, FixedRateScheduler, control_step
+from companion.daemon.loop import CommandSlot, FixedRateScheduler, control_step
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SITL = ROOT / "configs/daemon/sitl.yaml"
@@ -156,8 +156,8 @@ def test_config_errors_name_file_key_and_range(override, key, fragment):
 def test_offboard_loss_action_rule_uses_px4_enum():
     """COM_OBL_RC_ACT: PX4's failsafe.h enum has 4 = Land and 5 = Hold; 2 is Stabilized, which a
     vision-only vehicle must not fall back to when the daemon dies."""
-    from companion.daemon_config import DEFAULT_PARAM_RULES
-    from companion.preflight import _rule_ok
+    from companion.daemon.config import DEFAULT_PARAM_RULES
+    from companion.daemon.preflight import _rule_ok
 
     rule = DEFAULT_PARAM_RULES["COM_OBL_RC_ACT"]
     assert _rule_ok(rule, 4) and _rule_ok(rule, 5)

@@ -11,9 +11,9 @@ import sys
 
 import pytest
 
-from companion import preflight as pf
+from companion.daemon import preflight as pf
 from companion.config import ConfigError
-from companion.daemon_config import load_daemon_config
+from companion.daemon.config import load_daemon_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SITL = ROOT / "configs/daemon/sitl.yaml"

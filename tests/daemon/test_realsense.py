@@ -13,7 +13,7 @@ import numpy as np
 from companion import vo
 from companion.frames import euler_from_quat
 from companion.realsense import T265Converter, vio_from_t265
-from companion.vo_sources import CameraMount, pose_from_datagram
+from companion.daemon.vo_sources import CameraMount, pose_from_datagram
 
 
 def _pose(t=(0, 0, 0), q_xyzw=(0, 0, 0, 1), v=(0, 0, 0), w=(0, 0, 0), conf=3):

@@ -12,11 +12,11 @@ import time
 import numpy as np
 from mcap.reader import make_reader
 
-from companion.recorder import Recorder, read_mcap
+from companion.daemon.recorder import Recorder, read_mcap
 
 CHILD = r"""
 import sys, time
-from companion.recorder import Recorder
+from companion.daemon.recorder import Recorder
 rec = Recorder(sys.argv[1], {"daemon": {"rate_hz": 100}}, flush_interval_s=0.25)
 rec.start()
 t0 = time.monotonic()

@@ -8,10 +8,10 @@ import math
 
 import numpy as np
 
-from companion.daemon import Daemon
-from companion.daemon_config import load_daemon_config
-from companion.link import Link, VehicleState
-from companion.vo_sources import VoPose
+from companion.daemon.app import Daemon
+from companion.daemon.config import load_daemon_config
+from companion.daemon.link import Link, VehicleState
+from companion.daemon.vo_sources import VoPose
 from tests.daemon.test_loop_config import SITL
 from tests.daemon.harness import free_udp_port
 

@@ -6,9 +6,9 @@ import asyncio
 
 import pytest
 
-from companion.daemon import Daemon
-from companion.daemon_config import load_daemon_config
-from companion.link import VehicleState
+from companion.daemon.app import Daemon
+from companion.daemon.config import load_daemon_config
+from companion.daemon.link import VehicleState
 from tests.daemon.test_loop_config import SITL
 from tests.daemon.harness import free_udp_port
 

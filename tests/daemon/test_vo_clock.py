@@ -1,4 +1,4 @@
-"""companion.vo_clock on synthetic clocks: a sender hours off and 100 ppm fast, jitter, reboots,
+"""companion.daemon.vo_clock on synthetic clocks: a sender hours off and 100 ppm fast, jitter, reboots,
 steps; PX4's TIMESYNC filter (RTT gating, convergence, reset on deviation)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from companion.vo_clock import CONVERGENCE_WINDOW, OneWayClock, TimesyncFilter, VoClock
+from companion.daemon.vo_clock import CONVERGENCE_WINDOW, OneWayClock, TimesyncFilter, VoClock
 
 HOUR_US = 3_600_000_000
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.daemon import Daemon
-from companion.daemon_config import load_daemon_config
-from companion.vo_sources import VoPose
+from companion.daemon.app import Daemon
+from companion.daemon.config import load_daemon_config
+from companion.daemon.vo_sources import VoPose
 from tests.daemon.test_loop_config import SITL
 
 

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import vo
 from companion.frames import euler_from_quat, quat_from_euler
-from companion.vo_sources import MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_NED, CameraMount
+from companion.daemon.vo_sources import MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_NED, CameraMount
 from tests.daemon.offline import offline_daemon
 
 HOUR_US = 3_600_000_000
@@ -43,7 +43,7 @@ def _mavlink_daemon(t):
     cm = offline_daemon(t)
     d, events = cm.__enter__()
     d.cfg = replace(d.cfg, vo=replace(d.cfg.vo, source="mavlink"))
-    from companion.vo_intake import VoIntake
+    from companion.daemon.vo_intake import VoIntake
 
     d.vo = VoIntake(d.cfg.vo, d.cfg.link.target_sysid)
     d.estimate = type(d.estimate)()
@@ -75,7 +75,7 @@ def test_odometry_on_the_senders_clock_is_mapped_and_fresh():
         assert abs(c["offset_s"] - (5000.0 - 3 * 3600.0 + 0.002 - 35.0 * 100e-6)) < 2e-4, c
         assert st["vo_age_s"] < 0.003 and st["vo_stale_samples"] == 0
         assert abs(c["drift_ppm"] - 100.0) < 20.0, c
-        from companion import preflight as pf
+        from companion.daemon import preflight as pf
 
         row = [ch for ch in pf.evaluate(d.preflight_inputs(), d.cfg.preflight) if ch.name == "VO clock"][0]
         assert row.ok and "one-way" in row.value and "ppm" in row.value
@@ -88,7 +88,7 @@ def test_preflight_clock_row_fails_before_convergence_and_a_late_sample_counts_s
     cm, d, events = _mavlink_daemon(t)
     try:
         _stream(d, t, sender_t0_us=7 * HOUR_US, seconds=1.0)  # 1 s: fewer than 3 windows
-        from companion import preflight as pf
+        from companion.daemon import preflight as pf
 
         row = [ch for ch in pf.evaluate(d.preflight_inputs(), d.cfg.preflight) if ch.name == "VO clock"][0]
         assert not row.ok
@@ -182,8 +182,8 @@ def test_camera_datagrams_on_another_clock_are_mapped():
     cm = offline_daemon(t)
     d, events = cm.__enter__()
     try:
-        from companion.vo_intake import VoIntake
-        from companion.vo_sources import pose_from_datagram
+        from companion.daemon.vo_intake import VoIntake
+        from companion.daemon.vo_sources import pose_from_datagram
 
         d.cfg = replace(d.cfg, vo=replace(d.cfg.vo, udp_clock="sender"))
         d.vo = VoIntake(d.cfg.vo, 1)
@@ -208,8 +208,8 @@ def test_realign_at_engage_when_px4s_heading_moved_and_config_errors():
     import pytest
 
     from companion.config import ConfigError
-    from companion.daemon_config import load_daemon_config
-    from companion.vo_intake import VoIntake
+    from companion.daemon.config import load_daemon_config
+    from companion.daemon.vo_intake import VoIntake
     from tests.daemon.test_loop_config import SITL
 
     cfg = replace(load_daemon_config(SITL).vo, source="mavlink")

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from companion.frames import euler_from_quat
-from companion.recorder import read_mcap
+from companion.daemon.recorder import read_mcap
 from tests.daemon.harness import Daemon, Mock, free_udp_port, rmse, truth_window, wait_for
 
 pytestmark = pytest.mark.e2e

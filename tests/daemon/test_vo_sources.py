@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import vo
-from companion.estimate import Estimate
+from companion.daemon.estimate import Estimate
 from companion.frames import (
     enu_to_ned,
     euler_from_quat,
@@ -21,7 +21,7 @@ from companion.frames import (
     rot_to_quat,
     flu_to_frd,
 )
-from companion.vo_sources import (
+from companion.daemon.vo_sources import (
     MAV_FRAME_BODY_FRD,
     MAV_FRAME_LOCAL_NED,
     R_ENU_VIO,
@@ -155,8 +155,8 @@ def test_udp_source_decodes_real_datagrams_and_reports_bad_ones():
 
 
 def test_replay_source_reads_recorded_vo(tmp_path):
-    from companion.recorder import Recorder
-    from companion.vo_sources import replay_poses, replay_source
+    from companion.daemon.recorder import Recorder
+    from companion.daemon.vo_sources import replay_poses, replay_source
 
     m = CameraMount.identity()
     poses = [pose_from_datagram(_sample([0.01 * i, 0, 1], [1, 0, 0, 0], seq=i, t_us=1_000_000 + 5000 * i, reset=i // 5), m)

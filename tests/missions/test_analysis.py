@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 
 from companion import analysis
-from companion.recorder import Recorder
+from companion.daemon.recorder import Recorder
 
 from ._util import PYTHON, REPO
 

@@ -1,4 +1,4 @@
-"""Physics checks of sitl_mock.plant: free fall, hover, torque-free spin, ground, payloads."""
+"""Physics checks of sitl_mock.world.plant: free fall, hover, torque-free spin, ground, payloads."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion.frames import quat_from_euler, quat_to_rot
-from sitl_mock.plant import Eq13Plant, PlantParams, RigidBodyPlant, make_plant
+from sitl_mock.world.plant import Eq13Plant, PlantParams, RigidBodyPlant, make_plant
 
 NO_DRAG = dict(drag_xyz_n_s_m=(0.0, 0.0, 0.0), drag_pqr_nm_s_rad=(0.0, 0.0, 0.0))
 

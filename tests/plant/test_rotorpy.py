@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from companion.frames import quat_to_rot
-from sitl_mock.plant import PlantParams, RigidBodyPlant
+from sitl_mock.world.plant import PlantParams, RigidBodyPlant
 
 rotorpy = pytest.importorskip("rotorpy", reason="rotorpy is a test-only dependency (pip install rotorpy)")
 

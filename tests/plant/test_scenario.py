@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from sitl_mock.plant import PlantState
-from sitl_mock.scenario import Scenario, ScenarioError, SensorModel, SensorSpec, load_scenario
+from sitl_mock.world.plant import PlantState
+from sitl_mock.world.scenario import Scenario, ScenarioError, SensorModel, SensorSpec, load_scenario
 
 
 @pytest.mark.parametrize("path", sorted(glob.glob("configs/scenarios/*.yaml")))

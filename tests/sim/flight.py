@@ -2,9 +2,9 @@
 
 Every part is the product's own code, reduced to its timing:
 
-- the plant (``sitl_mock.plant`` via a ``sitl_mock.scenario`` dict: airframe, payload attached in
+- the plant (``sitl_mock.world.plant`` via a ``sitl_mock.world.scenario`` dict: airframe, payload attached in
   flight, wind and gusts) at 1 kHz;
-- PX4's attitude P + rate PID (``companion.control.px4_like.AttitudeLoop``, tuned to the bare
+- PX4's attitude P + rate PID (``sitl_mock.world.px4_like.AttitudeLoop``, tuned to the bare
   airframe's inertia) at 250 Hz on the undelayed attitude, as mc_att_control / mc_rate_control
   run on the IMU (sitl_mock's inner_hz);
 - the position cascade (``PositionCascade``; normalized thrust mapped by the plant's thrust curve)
@@ -28,8 +28,8 @@ import numpy as np
 
 from companion.config import load_controller_config
 from companion.control.cascade import PositionCascade, Reference
-from companion.control.px4_like import AttitudeLoop
-from sitl_mock.scenario import Scenario
+from sitl_mock.world.px4_like import AttitudeLoop
+from sitl_mock.world.scenario import Scenario
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 VEHICLE = ROOT / "configs" / "vehicle.yaml"
@@ -132,7 +132,7 @@ def fly(config=VEHICLE, airframe: dict = DEFAULT_AIRFRAME, legs: tuple[Leg, ...]
         duration_s: float = 14.0, latency_s: float = 0.015, command_delay_s: float = 0.005, takeoff_s: float = 3.0,
         payload: dict | None = None, wind: dict | None = None, seed: int = 0, hover_init: float | None = None) -> Flight:
     """Take off from rest (a ``takeoff_s`` ramp to the first leg's height), then fly ``legs``.
-    ``payload``: a sitl_mock.scenario payload (``mass_fraction``, ``offset_flu_m``, ``attach_s``);
+    ``payload``: a sitl_mock.world.scenario payload (``mass_fraction``, ``offset_flu_m``, ``attach_s``);
     ``wind``: a scenario wind (``mean_enu_m_s``, ``drag_n_s_m``, ``gusts``); ``hover_init``:
     eps_hat[z] starts at minus this (default: the bare airframe's hover thrust, MPC_THR_HOVER)."""
     cfg = config if not isinstance(config, (str, pathlib.Path)) else load_controller_config(config)

@@ -1,4 +1,4 @@
-"""Closed-loop behaviour of the offline simulator (companion.sim) on the scenarios.
+"""Closed-loop behaviour of the offline simulator (sitl_mock.world.offline) on the scenarios.
 
 Every run starts at rest on the ground with eps_hat = 0; Neural-FxSMC is never given m or g
 (PositionCascade has no such parameter). Gains: configs/sim.yaml + configs/tuned/.
@@ -8,8 +8,8 @@ Thresholds are physical: 5 cm hover band, the 16 % payload's weight, 0.5 m in wi
 import numpy as np
 import pytest
 
-from companion import sim
-from sitl_mock.scenario import load_scenario
+from sitl_mock.world import offline as sim
+from sitl_mock.world.scenario import load_scenario
 
 HOVER_N = 22.54
 

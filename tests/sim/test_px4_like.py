@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from companion.control.px4_like import (AttitudeControl, AttitudeGains, AttitudeLoop, HoverThrustParams, PositionControl,
+from sitl_mock.world.px4_like import (AttitudeControl, AttitudeGains, AttitudeLoop, HoverThrustParams, PositionControl,
                                         RateControl, RateGains, body_z_to_attitude)
 from companion.frames import euler_from_quat, quat_from_euler
-from sitl_mock.plant import PlantParams, RigidBodyPlant
+from sitl_mock.world.plant import PlantParams, RigidBodyPlant
 
 
 def test_attitude_error_signs_and_rate_limit():
@@ -82,7 +82,7 @@ def test_horizontal_integrator_does_not_wind_up_at_the_tilt_limit():
 # --- the scalar attitude P and rate PID against the vector form they replaced ---------------
 def _reference_attitude(att: AttitudeControl, q, q_d, yawspeed_ff=0.0):
     """AttitudeControl.update as it was written with numpy vectors (commit 1afeec9)."""
-    from companion.control.px4_like import _canonical, _quat_between
+    from sitl_mock.world.px4_like import _canonical, _quat_between
     from companion.frames import quat_conj, quat_mul, quat_normalize, quat_to_rot
 
     qd = quat_normalize(q_d)

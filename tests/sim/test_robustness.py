@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import yaml
 
-from companion import sim
+from sitl_mock.world import offline as sim
 from companion.robustness import family, judge, sweep
 from companion.trajectory import from_spec
-from sitl_mock.scenario import Scenario
+from sitl_mock.world.scenario import Scenario
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 VEHICLE = ROOT / "configs" / "vehicle.yaml"

@@ -105,7 +105,7 @@ def test_off_centre_payload_and_gusts_leave_no_sustained_oscillation(airframe):
 
 
 def _loaded_hover(airframe: dict) -> float:
-    from sitl_mock.plant import PlantParams
+    from sitl_mock.world.plant import PlantParams
 
     pp = PlantParams(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in airframe.items() if k != "model"})
     return pp.thrust_norm_from_n(pp.hover_thrust_n * (1 + PAYLOAD["mass_fraction"]))

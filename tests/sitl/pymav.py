@@ -16,8 +16,8 @@ from pymavlink.dialects.v20 import common as m
 
 from companion import vo
 from companion.frames import enu_to_ned, q_ned_frd_from_q_enu_flu
-from companion.vo_clock import VoClock
-from companion.vo_sources import CameraMount, pose_from_datagram
+from companion.daemon.vo_clock import VoClock
+from companion.daemon.vo_sources import CameraMount, pose_from_datagram
 
 
 class Client:

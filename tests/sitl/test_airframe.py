@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from sitl_mock.config import ConfigError, load_config, parse_config
-from sitl_mock.plant import PlantParams
-from sitl_mock.scenario import GustSpec, Scenario, WindDisturbance, WindSpec
+from sitl_mock.world.plant import PlantParams
+from sitl_mock.world.scenario import GustSpec, Scenario, WindDisturbance, WindSpec
 from sitl_mock.vehicle import DEFAULT_SCENARIO, Vehicle
 
 

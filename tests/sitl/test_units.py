@@ -15,7 +15,7 @@ from sitl_mock.config import CameraConfig, ConfigError, parse_config
 from sitl_mock.estimator import MAV_FRAME_LOCAL_NED, Estimator, VisionSample
 from sitl_mock.modes import Nav, custom_mode
 from sitl_mock.params import ParamError, ParamStore, decode_value, encode_value
-from sitl_mock.plant import PlantParams
+from sitl_mock.world.plant import PlantParams
 from sitl_mock.timesync import Timesync
 
 
@@ -203,11 +203,11 @@ def test_every_mode_gives_finite_bounded_commands_in_flight(nav):
 
 def test_camera_mavlink_odometry_matches_the_datagram_as_the_daemon_reads_both():
     """The camera's optional ODOMETRY output and its datagram describe the same pose (read with
-    the daemon's real converters, companion.vo_sources)."""
+    the daemon's real converters, companion.daemon.vo_sources)."""
     from pymavlink.dialects.v20 import common as mavlink
 
     from companion import vo
-    from companion.vo_sources import CameraMount, pose_from_datagram, pose_from_odometry
+    from companion.daemon.vo_sources import CameraMount, pose_from_datagram, pose_from_odometry
     from sitl_mock.camera import odometry_fields
 
     sample = vo.VoSample(seq=3, capture_time_us=123456, p_vio_m=np.array([1.0, -0.5, 2.0]),
@@ -242,7 +242,7 @@ def test_camera_mounting_and_relocalisation_as_the_daemon_undoes_them():
     """A camera mounted yawed 90 deg left with a lever arm: the daemon's converter with the same
     mount recovers the body's motion in the VIO world; a scheduled relocalisation jumps the frame
     and bumps reset_counter."""
-    from companion.vo_sources import R_ENU_VIO, CameraMount, pose_from_datagram
+    from companion.daemon.vo_sources import R_ENU_VIO, CameraMount, pose_from_datagram
 
     rpy, lever = (0.0, 0.0, 90.0), (0.1, 0.0, 0.05)
     cam = VioCamera(CameraConfig(pos_noise_m=0.0, att_noise_rad=0.0, vel_noise_m_s=0.0, latency_s=0.0,

@@ -5,7 +5,7 @@ One asyncio loop, one clock (``clock_ns``, CLOCK_MONOTONIC by default). Tasks:
 - the VO source (UDP datagrams, ODOMETRY from compid 197, or replay) -> gate -> estimate, and
   ODOMETRY forwarded to PX4 (decimated) from boot;
 - the link (pymavlink, read by ``add_reader``): heartbeat, TIMESYNC, origin, telemetry;
-- the fixed-rate control loop (`companion.loop`): one `_step` per period, one /loop record per
+- the fixed-rate control loop (`companion.daemon.loop`): one `_step` per period, one /loop record per
   step, the command through the latest-value slot to the sender;
 - the control socket (JSON lines, docs/daemon.md) and the adaptation checkpoint.
 
@@ -35,17 +35,17 @@ from typing import Any, Callable
 
 import numpy as np
 
-from companion import preflight as pf
+from companion.daemon import preflight as pf
 from companion.control.cascade import PositionCascade, Reference
 from companion.control.neural_fxsmc import NeuralFxSMCState
-from companion.daemon_config import DaemonConfig
-from companion.estimate import Estimate
+from companion.daemon.config import DaemonConfig
+from companion.daemon.estimate import Estimate
 from companion.frames import ned_to_enu, q_ned_frd_from_q_enu_flu
-from companion.link import Link
-from companion.loop import CommandSlot, FixedRateScheduler, control_step
-from companion.recorder import Recorder
-from companion.vo_intake import VoIntake, yaw_enu_of_q_ned_frd
-from companion.vo_sources import (
+from companion.daemon.link import Link
+from companion.daemon.loop import CommandSlot, FixedRateScheduler, control_step
+from companion.daemon.recorder import Recorder
+from companion.daemon.vo_intake import VoIntake, yaw_enu_of_q_ned_frd
+from companion.daemon.vo_sources import (
     CameraMount,
     GateLimits,
     UdpVoSource,

@@ -74,7 +74,7 @@ Integration, disturbances, payloads, ground
   constant over one step (zero-order hold), evaluated once at the start of the step.
 - Disturbance hooks (:meth:`Plant.add_disturbance`): callables ``hook(state, dt_s) -> Wrench``
   adding a world force, a body torque, a world acceleration (eq 13's d1..d3) and a body angular
-  acceleration (eq 13's d4..d6). ``sitl_mock.scenario`` builds them from YAML.
+  acceleration (eq 13's d4..d6). ``sitl_mock.world.scenario`` builds them from YAML.
 - Payloads (:meth:`Plant.attach_payload` / :meth:`Plant.release_payload`) at run time: a point
   mass rigidly hung at ``offset_flu_m`` from the centre of mass: the total mass steps, the
   payload's weight acts at the offset (torque ``r x R^T (-m_p g e_z)``) and its inertia
@@ -85,7 +85,7 @@ Integration, disturbances, payloads, ground
   A descent that meets the floor is a landing; its vertical speed is kept in
   ``last_touchdown_speed_m_s``.
 
-Cost of one RK4 step without hooks (``python -m sitl_mock.plant`` prints the median of 20000):
+Cost of one RK4 step without hooks (``python -m sitl_mock.world.plant`` prints the median of 20000):
 rigid 24-26 us, eq13 27-31 us in CPython 3.11 on the 2-core machine at load average 0.3-3
 (90 / 116 us at load 5, when five engineers' runs share the two cores). Scenario hooks add
 ~10-30 us per step (the payload schedule and wind read ``state``, which builds numpy arrays).

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.frames import euler_from_quat, quat_from_euler, quat_mul, wrap_pi
-from companion.vo_sources import VoPose
+from companion.daemon.vo_sources import VoPose
 
 
 def _rot_z(yaw_rad: float) -> np.ndarray:

@@ -32,7 +32,7 @@ class PreflightInputs:
     vo_rate_hz: float
     vo_yaw_ned_rad: float  # VO heading converted to NED (NaN if no VO)
     px4_yaw_ned_rad: float  # PX4 ATTITUDE_QUATERNION heading (NaN if none)
-    vo_clock: Mapping | None = None  # companion.vo_intake.VoIntake.stats (None: not checked)
+    vo_clock: Mapping | None = None  # companion.daemon.vo_intake.VoIntake.stats (None: not checked)
 
 
 def _rule_text(rule: tuple) -> str:
@@ -58,7 +58,7 @@ def _rule_ok(rule: tuple, v: float) -> bool:
 
 
 def evaluate(inputs: PreflightInputs, cfg) -> list[Check]:
-    """All checks for a `companion.daemon_config.PreflightConfig`."""
+    """All checks for a `companion.daemon.config.PreflightConfig`."""
     checks = []
     for name, rule in cfg.params.items():
         v = inputs.params.get(name)
@@ -85,7 +85,7 @@ def evaluate(inputs: PreflightInputs, cfg) -> list[Check]:
 
 
 def _vo_clock_check(c: Mapping) -> Check:
-    """The VO sender's clock mapping (companion.vo_clock) has converged: offset, drift, latency shown."""
+    """The VO sender's clock mapping (companion.daemon.vo_clock) has converged: offset, drift, latency shown."""
     def num(k, fmt):
         v = c.get(k)
         return "?" if v is None else format(v, fmt)

@@ -21,10 +21,10 @@ arbitrary heading, which the daemon aligns to PX4's heading, see ``rotate_pose_y
 in the body frame when ``child_frame_id`` is MAV_FRAME_BODY_FRD, else in the local frame;
 position variance from the pose covariance diagonal; converted to ENU/FLU, then the same
 mounting is applied. Capture times come mapped onto the companion's clock
-(``companion.vo_clock``): every sender stamps on its own clock.
+(``companion.daemon.vo_clock``): every sender stamps on its own clock.
 
 `VoGate` rejects NaN/inf and a jump without a reset; a reset_counter change is accepted and
-flagged (the estimate re-bases, see ``companion.estimate``).
+flagged (the estimate re-bases, see ``companion.daemon.estimate``).
 """
 
 from __future__ import annotations
@@ -201,7 +201,7 @@ def pose_from_odometry(msg, mount: CameraMount, capture_time_us: int | None = No
     """Convert a pymavlink ODOMETRY message (camera FRD in local NED/FRD) to the vehicle body in ENU.
 
     ``capture_time_us``: the sender's ``time_usec`` already mapped onto the companion's monotonic
-    clock (``companion.vo_clock``); None keeps ``time_usec`` as it is (a sender on our clock).
+    clock (``companion.daemon.vo_clock``); None keeps ``time_usec`` as it is (a sender on our clock).
     Pose in MAV_FRAME_LOCAL_NED or LOCAL_FRD (FRD: same axes convention, heading arbitrary; the
     caller aligns its yaw, ``frame`` says which); velocity in MAV_FRAME_BODY_FRD (``child_frame_id``
     12) or in the local frame (1 or 20), as PX4's ``handle_message_odometry`` reads them. An
@@ -328,7 +328,7 @@ class UdpVoSource(asyncio.DatagramProtocol):
 
 def replay_poses(path: str) -> Iterator[VoPose]:
     """The /vo records of a recorded MCAP (accepted or not) as `VoPose`, in recorded order."""
-    from companion.recorder import read_mcap
+    from companion.daemon.recorder import read_mcap
 
     def arr(v, n):
         return np.array([np.nan if x is None else x for x in v], dtype=float) if v else np.full(n, np.nan)

@@ -24,7 +24,7 @@ from typing import Awaitable, Callable
 import numpy as np
 
 from companion.control.cascade import AttitudeTarget, PositionCascade, Reference
-from companion.estimate import EstimateState
+from companion.daemon.estimate import EstimateState
 from companion.frames import euler_from_quat, q_ned_frd_from_q_enu_flu, quat_from_euler, quat_mul
 
 

@@ -4,7 +4,7 @@
   vehicle's; ``vo.mavlink.compid``, default 197 MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY); any other
   sender's ODOMETRY is counted per (sysid, compid) and ignored.
 - *When*: the sender's stamp is mapped onto the companion's CLOCK_MONOTONIC by its
-  `companion.vo_clock.VoClock` (TIMESYNC answers from the VIO component feed it too); camera
+  `companion.daemon.vo_clock.VoClock` (TIMESYNC answers from the VIO component feed it too); camera
   datagrams are mapped the same way when ``vo.udp.clock: sender``.
 - *Where*: a pose in a frame of arbitrary heading (ODOMETRY MAV_FRAME_LOCAL_FRD; every source
   with ``vo.yaw_align: always``) is rotated about z so that its heading is PX4's: the yaw
@@ -23,8 +23,8 @@ from dataclasses import replace
 import numpy as np
 
 from companion.frames import euler_from_quat, wrap_pi
-from companion.vo_clock import VoClock
-from companion.vo_sources import VoPose, odometry_problem, pose_from_odometry, rotate_pose_yaw
+from companion.daemon.vo_clock import VoClock
+from companion.daemon.vo_sources import VoPose, odometry_problem, pose_from_odometry, rotate_pose_yaw
 
 
 def yaw_enu_of_q_ned_frd(q_ned_frd) -> float:

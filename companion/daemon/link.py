@@ -160,7 +160,7 @@ class Link:
         self.conn = mavutil.mavlink_connection(device, source_system=sysid, source_component=compid,
                                                dialect="common", autoreconnect=True, **kw)
         if self.conn.WIRE_PROTOCOL_VERSION != "2.0":
-            raise RuntimeError("pymavlink was imported for MAVLink 1 before companion.link; set MAVLINK20=1")
+            raise RuntimeError("pymavlink was imported for MAVLink 1 before companion.daemon.link; set MAVLINK20=1")
         self.url = url
         self.target_sysid, self.target_compid = target_sysid, target_compid
         self.clock_ns = clock_ns

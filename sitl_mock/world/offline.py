@@ -1,4 +1,4 @@
-"""Offline closed-loop simulator: a controller cascade on the plant of ``sitl_mock.plant``.
+"""Offline closed-loop simulator: a controller cascade on the plant of ``sitl_mock.world.plant``.
 
 One process, no clocks in the loop, deterministic for a scenario seed, faster than real time.
 The vehicle starts at rest at the scenario's ``start_enu_m`` (default the origin, on the ground at
@@ -8,7 +8,7 @@ Neural-FxSMC is never given m or g. A take-off ramp (``takeoff_s``) starts where
 Loop (plant at ``1 / scenario.dt_s``, 1 kHz by default):
 
 - every ``position_every`` plant steps the position controller (``controllers`` below) turns the
-  observed state (``sitl_mock.scenario.SensorModel``: noise, latency) and the reference into a
+  observed state (``sitl_mock.world.scenario.SensorModel``: noise, latency) and the reference into a
   thrust + attitude target (:class:`companion.control.cascade.AttitudeTarget`);
 - every ``attitude_every`` plant steps the inner loop turns it into torques: the paper's attitude
   Neural-FxSMC (eq 20-22, ``inner="paper"``) or the PX4-like attitude P + rate PID
@@ -69,11 +69,11 @@ from companion.config import ControllerConfig, load_controller_config, load_yaml
 from companion.control import baselines
 from companion.control.baselines import attitude_target
 from companion.control.cascade import AttitudeNeuralFxSMC, AttitudeTarget, PositionCascade, Reference
-from companion.control.px4_like import AttitudeGains, AttitudeLoop, HoverThrustParams, PositionControl, RateGains
+from sitl_mock.world.px4_like import AttitudeGains, AttitudeLoop, HoverThrustParams, PositionControl, RateGains
 from companion.trajectory import from_spec
-from sitl_mock.scenario import Scenario, SensorSpec, load_scenario
+from sitl_mock.world.scenario import Scenario, SensorSpec, load_scenario
 
-REPO = pathlib.Path(__file__).resolve().parent.parent
+REPO = pathlib.Path(__file__).resolve().parents[2]
 BASE_CONFIG = REPO / "configs" / "sim.yaml"
 TUNED_DIR = REPO / "configs" / "tuned"
 CONTROLLERS = ("neural-fxsmc", "fxsmc", "csmc", "csmc-nn", "px4")

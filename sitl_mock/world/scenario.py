@@ -2,7 +2,7 @@
 
 One scenario file is read by both the offline simulator (``companion sim``) and ``sitl_mock``.
 Every key is optional except ``name``; unknown keys are errors. Frames: world ENU, body FLU,
-SI units (see ``sitl_mock.plant``). Example::
+SI units (see ``sitl_mock.world.plant``). Example::
 
     name: hover_payload
     duration_s: 40
@@ -50,9 +50,9 @@ from typing import Any, Mapping
 import numpy as np
 
 from companion.frames import quat_from_euler, quat_mul, quat_to_rot
-from sitl_mock.plant import NO_WRENCH, Plant, PlantParams, PlantState, Wrench, make_plant
+from sitl_mock.world.plant import NO_WRENCH, Plant, PlantParams, PlantState, Wrench, make_plant
 
-SCENARIO_DIR = pathlib.Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+SCENARIO_DIR = pathlib.Path(__file__).resolve().parents[2] / "configs" / "scenarios"
 
 
 class ScenarioError(ValueError):
@@ -228,7 +228,7 @@ class CameraSpec:
 @dataclass(frozen=True)
 class Scenario:
     """A validated scenario. ``trajectory`` and ``controller`` are passed through to
-    ``companion.trajectory.from_spec`` / ``companion.sim`` (which validate them)."""
+    ``companion.trajectory.from_spec`` / ``sitl_mock.world.offline`` (which validate them)."""
 
     name: str
     description: str = ""

@@ -100,7 +100,7 @@ TOPICS: dict[str, tuple[str, dict]] = {
                 "reason": {"type": "string"},
                 "stamp_us": {"type": "integer", "description": "the sender's own stamp, before mapping"},
                 "frame": {"type": "string"},
-                "clock": {"type": "object", "description": "the source's clock mapping (companion.vo_clock)"},
+                "clock": {"type": "object", "description": "the source's clock mapping (companion.daemon.vo_clock)"},
             },
         },
     ),

@@ -28,7 +28,7 @@ from companion.config import (
     require_vector,
 )
 from companion.control.margins import Conditions, Floors
-from companion.link import parse_endpoint
+from companion.daemon.link import parse_endpoint
 
 #: PX4 parameters `companion preflight` checks, with what a vision-only companion set-up needs.
 #: ("bits", mask): all bits of mask set; ("eq", v); ("in", (...)); ("range", lo, hi).

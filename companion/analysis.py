@@ -1,4 +1,5 @@
-"""Flight metrics and plots from the daemon's MCAP (``/loop`` and ``/events``, companion.daemon.recorder).
+"""Flight metrics and plots from the daemon's MCAP (``/loop`` as `LoopRecord` and ``/events``,
+companion.daemon.recorder / records).
 
 `load_run` reads one or more files of a run (rotated files in order), `metrics` computes what
 a flight is judged by, `plot` draws position vs reference, thrust and eps_hat. Used by
@@ -26,7 +27,8 @@ from typing import Iterable
 
 import numpy as np
 
-from companion.daemon.recorder import read_mcap
+from companion.daemon.recorder import loop_records, read_mcap
+from companion.daemon.records import LoopRecord
 
 _NO_FAILSAFE = ("", "none", "ok", None)
 
@@ -54,19 +56,6 @@ class Run:
     complete: bool
 
 
-def _vec(records: list[dict], key: str, n: int = 3) -> np.ndarray:
-    out = np.full((len(records), n), np.nan)
-    for i, r in enumerate(records):
-        v = r.get(key)
-        if isinstance(v, list) and len(v) == n:
-            out[i] = [np.nan if x is None else x for x in v]
-    return out
-
-
-def _num(records: list[dict], key: str, default=np.nan) -> np.ndarray:
-    return np.array([np.nan if r.get(key, default) is None else r.get(key, default) for r in records], dtype=float)
-
-
 def run_files(path: str | pathlib.Path) -> list[pathlib.Path]:
     """A run's MCAP files: the file itself, or every ``*.mcap`` of a directory in name order."""
     path = pathlib.Path(path)
@@ -81,40 +70,43 @@ def run_files(path: str | pathlib.Path) -> list[pathlib.Path]:
 
 
 def load_run(paths: Iterable[str | pathlib.Path]) -> Run:
-    """Read the ``/loop`` and ``/events`` messages of the files, in order."""
-    loops: list[dict] = []
-    events: list[dict] = []
+    """Read the ``/loop`` (as `LoopRecord`, older records included) and ``/events`` messages of the
+    files, in order."""
+    loops: list[LoopRecord] = []
     t_ns: list[int] = []
+    events: list[dict] = []
     complete = True
     names = []
     for path in paths:
         contents = read_mcap(path)
         names.append(str(path))
         complete &= contents.complete
-        for log_ns, rec in contents.messages.get("/loop", []):
-            loops.append(rec)
-            t_ns.append(int(rec.get("t_mono_ns", log_ns)))
+        for log_ns, r in loop_records(contents):
+            loops.append(r)
+            t_ns.append(r.t_mono_ns or log_ns)
         events.extend(dict(rec, t_mono_s=t * 1e-9) for t, rec in contents.messages.get("/events", []))
     if not loops:
         raise ValueError(f"{', '.join(names)}: no /loop records (is this a daemon recording?)")
     t_mono = np.array(t_ns, dtype=np.int64)
-    t = (t_mono - t_ns[0]) * 1e-9
+    t = (t_mono - t_mono[0]) * 1e-9
+    ctl = [r.control for r in loops]
+    nan3 = np.full(3, np.nan)
     return Run(
         paths=tuple(names),
-        seq=np.array([int(r["seq"]) for r in loops], dtype=np.int64),
+        seq=np.array([r.seq for r in loops], dtype=np.int64),
         t_s=t,
         t_mono_s=t_mono * 1e-9,
-        deadline_s=_num(loops, "deadline_ns") * 1e-9,
-        period_s=_num(loops, "period_s"),
-        sent=np.array([bool(r.get("sent", False)) for r in loops]),
-        p_enu_m=_vec(loops, "p_enu_m"),
-        ref_p_enu_m=_vec(loops, "ref_p_enu_m"),
-        thrust_norm=_num(loops, "thrust_norm"),
-        eps_hat=_vec(loops, "eps_hat"),
-        overruns=_num(loops, "overruns", 0),
-        record_drops=_num(loops, "record_drops", 0),
-        failsafe=tuple(str(r.get("failsafe", "")) for r in loops),
-        mode=tuple(str(r.get("mode", "")) for r in loops),
+        deadline_s=np.array([r.deadline_ns if r.deadline_ns else np.nan for r in loops], dtype=float) * 1e-9,
+        period_s=np.array([r.period_s for r in loops], dtype=float),
+        sent=np.array([r.sent for r in loops]),
+        p_enu_m=np.array([r.p_enu_m for r in loops], dtype=float),
+        ref_p_enu_m=np.array([nan3 if c is None else c.ref_p_enu_m for c in ctl], dtype=float),
+        thrust_norm=np.array([np.nan if c is None else c.thrust_norm for c in ctl], dtype=float),
+        eps_hat=np.array([nan3 if c is None else c.eps_hat for c in ctl], dtype=float),
+        overruns=np.array([r.overruns for r in loops], dtype=float),
+        record_drops=np.array([r.record_drops for r in loops], dtype=float),
+        failsafe=tuple(r.failsafe for r in loops),
+        mode=tuple(r.mode for r in loops),
         events=tuple(events),
         complete=complete,
     )

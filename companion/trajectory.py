@@ -272,3 +272,31 @@ def from_spec(spec: Mapping[str, Any], start_enu_m: Sequence[float] = (0.0, 0.0,
         s = start_enu_m
         traj = Takeoff(traj, (float(s[0]), float(s[1]), float(s[2])), takeoff)
     return traj
+
+
+# --------------------------------------------------------------------- the daemon's references
+class TakeoffRamp:
+    """The daemon's take-off: from ``p0_enu_m`` straight up by ``altitude_m`` (m, ENU z) in
+    ``ramp_s`` seconds at constant speed, then held; heading ``yaw_enu_rad`` throughout.
+    ``altitude_m = 0`` is a hold where the vehicle is (what ``hold`` and ``engage`` start from)."""
+
+    def __init__(self, p0_enu_m: np.ndarray, yaw_enu_rad: float, altitude_m: float, ramp_s: float) -> None:
+        self.p0, self.yaw, self.alt, self.ramp_s = np.asarray(p0_enu_m, float), yaw_enu_rad, altitude_m, ramp_s
+
+    def reference(self, t_s: float) -> Reference:
+        f = min(max(t_s / self.ramp_s, 0.0), 1.0)
+        vz = self.alt / self.ramp_s if 0.0 <= t_s < self.ramp_s else 0.0
+        return Reference(self.p0 + np.array([0.0, 0.0, self.alt * f]), np.array([0.0, 0.0, vz]), np.zeros(3), self.yaw)
+
+
+class UploadedTrajectory:
+    """A trajectory uploaded over the daemon's control socket (``upload``): built by
+    :func:`from_spec` from ``spec`` starting at ``start_enu_m`` (where the vehicle is), ``spec``
+    kept for the ``mission_start`` event. Not a mission file (that is `companion.missions.Mission`)."""
+
+    def __init__(self, spec: dict, start_enu_m: np.ndarray) -> None:
+        self.spec = spec
+        self.traj = from_spec(spec, tuple(float(x) for x in start_enu_m), where="upload.trajectory")
+
+    def reference(self, t_s: float) -> Reference:
+        return self.traj.reference(t_s)

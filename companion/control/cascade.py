@@ -150,14 +150,23 @@ class PositionCascade:
         ``config.position`` gains, ``config.output`` limits and thrust unit.
     seed : int, optional
         RBF centre seed (default ``config.position.rbf.seed``).
+    thrust_max, tilt_max_deg : float, optional
+        Tighter bounds on top of ``config.output`` (the daemon's ``failsafe.thrust_max_norm`` and
+        ``failsafe.tilt_max_deg``; output unit, degrees from ENU z): the tighter of each pair is
+        the limit, applied here once (with its anti-windup) and nowhere downstream.
     """
 
-    def __init__(self, config: ControllerConfig, seed: int | None = None):
+    def __init__(self, config: ControllerConfig, seed: int | None = None, *, thrust_max: float | None = None,
+                 tilt_max_deg: float | None = None):
         self.config = config
         out = config.output
         self.thrust_unit = THRUST_UNIT_LABEL[out.thrust_unit]
-        self._tmin, self._tmax = out.thrust_min, out.thrust_max
-        self._tan_tilt = math.tan(math.radians(out.tilt_max_deg))
+        self._tmin = out.thrust_min
+        self._tmax = out.thrust_max if thrust_max is None else min(out.thrust_max, float(thrust_max))
+        #: the tilt limit in force (deg), and whether the extra bound is the one that binds
+        self.tilt_max_deg = out.tilt_max_deg if tilt_max_deg is None else min(out.tilt_max_deg, float(tilt_max_deg))
+        self.tilt_bound_by_extra = self.tilt_max_deg < out.tilt_max_deg
+        self._tan_tilt = math.tan(math.radians(self.tilt_max_deg))
         self._ff = config.position.accel_feedforward
         self.subsystem = NeuralFxSMC(config.position, seed)
 

@@ -50,10 +50,6 @@ class RBFN:
         """``(neurons, n_out)`` array filled with ``weight_init`` (Sec IV: 0.01)."""
         return np.full((self.centres.shape[0], self.n_out), self.weight_init)
 
-    def normalise(self, kappa: np.ndarray) -> np.ndarray:
-        """``tanh(kappa / scale)``: the 9 raw inputs ``[e, e_dot, ref]`` mapped into (-1, 1)."""
-        return np.tanh(kappa * self._inv_scale)
-
     def features(self, e: np.ndarray, e_dot: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """Phi of eq (11) for inputs ``[e, e_dot, ref]``: ``(neurons,)`` activations in (0, 1]."""
         return self.features_raw(np.concatenate((e, e_dot, ref)))

@@ -1,16 +1,17 @@
 """The control step (no I/O, no clock) and the fixed-rate asyncio scheduler.
 
 `control_step` turns the estimate and the reference into the vehicle command: position
-Neural-FxSMC + Sec III conversion (``companion.control.cascade.PositionCascade``), then the one
-conversion to PX4's frame: q_d is rotated from the mission frame into the VO frame PX4 fuses
-(``EstimateState.yaw_vo_from_mission_rad``) and from ENU/FLU to NED/FRD. A non-finite value
-anywhere makes the command ``finite = False``: the caller never sends it.
+Neural-FxSMC + Sec III conversion with its limits (``companion.control.cascade.PositionCascade``,
+built with the daemon's failsafe limits folded in: the one place limits are applied), then the
+one conversion to PX4's frame: q_d is rotated from the mission frame into the VO frame PX4 fuses
+(``EstimateState.yaw_vo_from_mission_rad``) and from ENU/FLU to NED/FRD. The finished command is
+checked for finiteness once, here: a non-finite value anywhere makes it ``finite = False`` and
+the caller never sends it.
 
 `FixedRateScheduler` runs a callback on absolute deadlines ``t0 + k * period`` of one injected
 clock (no drift); a callback that ends after the next deadline counts an overrun and the missed
-deadlines are skipped, never bunched. `CommandSlot` is the latest-value slot between the loop
-and the sender: a newer command replaces an unsent one, and one older than ``max_age_ns`` is
-never sent.
+deadlines are skipped, never bunched. The step sends the command it has just computed, so the
+latest value is the only one there is: nothing queues, nothing goes stale.
 """
 
 from __future__ import annotations
@@ -25,81 +26,33 @@ import numpy as np
 
 from companion.control.cascade import AttitudeTarget, PositionCascade, Reference
 from companion.daemon.estimate import EstimateState
-from companion.frames import euler_from_quat, q_ned_frd_from_q_enu_flu, quat_from_euler, quat_mul
+from companion.frames import q_ned_frd_from_q_enu_flu, quat_from_euler, quat_mul
 
 
 @dataclass(frozen=True)
 class Command:
-    """What goes to PX4: attitude of FRD in NED and thrust normalized 0..1, or nothing if not finite."""
+    """What goes to PX4: attitude of FRD in NED and thrust normalized 0..1; ``finite`` False (and
+    NaN values) when anything in it is not finite: then nothing may be sent."""
 
     q_d_ned_frd: np.ndarray
     thrust_norm: float
     finite: bool
-    tilt_clamped: bool
-    target: AttitudeTarget | None
+    target: AttitudeTarget
 
 
-def _tilt_rad(q: np.ndarray) -> float:
-    """Angle between the body z axis and the world z axis of a unit quaternion."""
-    w, x, y, z = q
-    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
-
-
-def control_step(
-    cascade: PositionCascade,
-    est: EstimateState,
-    ref: Reference,
-    dt_s: float,
-    adapt: bool,
-    thrust_max_norm: float,
-    tilt_max_rad: float,
-) -> Command:
+def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, dt_s: float, adapt: bool) -> Command:
     """One position step for the vehicle. Pure apart from the cascade's adaptation state.
 
-    ``est`` and ``ref`` are in the mission frame (ENU). The daemon's own clamps (``thrust_max_norm``,
-    ``tilt_max_rad``) sit on top of the controller's limits, as a last guard before the link.
+    ``est`` and ``ref`` are in the mission frame (ENU); the cascade's output is already limited
+    (tilt, thrust); this only changes frames and checks the result once.
     """
     target = cascade.step(est.p_enu_m, est.v_enu_m_s, ref, dt_s, adapt=adapt)
+    q_vo = quat_mul(quat_from_euler(0.0, 0.0, est.yaw_vo_from_mission_rad), target.q_enu_flu_d)
+    q = q_ned_frd_from_q_enu_flu(q_vo)
     thrust = float(target.thrust)
-    q_mission = target.q_enu_flu_d
-    finite = bool(target.position.finite and math.isfinite(thrust) and np.all(np.isfinite(q_mission)))
-    if not finite:
-        return Command(np.full(4, np.nan), math.nan, False, False, target)
-    roll, pitch, yaw = euler_from_quat(q_mission)
-    tilt_clamped = _tilt_rad(q_mission) > tilt_max_rad + 1e-9
-    if tilt_clamped:
-        f = tilt_max_rad / max(1e-9, math.hypot(roll, pitch))
-        roll, pitch = roll * f, pitch * f
-    q_vo = quat_mul(quat_from_euler(0.0, 0.0, est.yaw_vo_from_mission_rad), quat_from_euler(roll, pitch, yaw))
-    thrust = min(max(thrust, 0.0), thrust_max_norm)
-    return Command(q_ned_frd_from_q_enu_flu(q_vo), thrust, True, tilt_clamped, target)
-
-
-class CommandSlot:
-    """Latest-value slot: `put` replaces, `take` empties; a value older than ``max_age_ns`` is dropped."""
-
-    def __init__(self, clock_ns: Callable[[], int], max_age_ns: int) -> None:
-        self.clock_ns = clock_ns
-        self.max_age_ns = max_age_ns
-        self._value = None
-        self._t_ns = 0
-        self.replaced = 0
-        self.expired = 0
-        self.event = asyncio.Event()
-
-    def put(self, value) -> None:
-        if self._value is not None:
-            self.replaced += 1
-        self._value, self._t_ns = value, self.clock_ns()
-        self.event.set()
-
-    def take(self):
-        value, self._value = self._value, None
-        self.event.clear()
-        if value is not None and self.clock_ns() - self._t_ns > self.max_age_ns:
-            self.expired += 1
-            return None
-        return value
+    if not (target.position.finite and math.isfinite(thrust) and np.isfinite(q).all()):
+        return Command(np.full(4, np.nan), math.nan, False, target)
+    return Command(q, thrust, True, target)
 
 
 @dataclass

@@ -35,53 +35,18 @@ from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from companion.daemon.records import EventRecord, LoopRecord, SnapshotRecord, schema
+
 _NUM = {"type": "number"}
 _VEC3 = {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3}
 _QUAT = {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4}
 
-#: topic -> (schema name, jsonschema). Foxglove opens ``jsonschema`` JSON channels directly.
+#: topic -> (schema name, jsonschema). Foxglove opens ``jsonschema`` JSON channels directly. The
+#: /loop, /events and /controller/snapshot schemas are generated from their record types
+#: (companion.daemon.records).
 TOPICS: dict[str, tuple[str, dict]] = {
-    "/loop": (
-        "companion.LoopRecord",
-        {
-            "type": "object",
-            "description": "One control loop. ENU/FLU unless a name says ned; thrust_norm is 0..1.",
-            "properties": {
-                "seq": {"type": "integer"},
-                "t_mono_ns": {"type": "integer"},
-                "deadline_ns": {"type": "integer"},
-                "period_s": _NUM,
-                "compute_us": _NUM,
-                "mode": {"type": "string"},
-                "vehicle_mode": {"type": "string"},
-                "failsafe": {"type": "string"},
-                "sent": {"type": "boolean"},
-                "adapt": {"type": "boolean"},
-                "vo_age_s": _NUM,
-                "p_enu_m": _VEC3,
-                "v_enu_m_s": _VEC3,
-                "yaw_enu_rad": _NUM,
-                "ref_p_enu_m": _VEC3,
-                "ref_v_enu_m_s": _VEC3,
-                "ref_a_enu_m_s2": _VEC3,
-                "ref_yaw_enu_rad": _NUM,
-                "e_p_enu_m": _VEC3,
-                "S": _VEC3,
-                "chi": _VEC3,
-                "max_phi": _NUM,
-                "w_hat_norm": _VEC3,
-                "eps_hat": _VEC3,
-                "m_hat": _NUM,
-                "u_p": _VEC3,
-                "thrust_norm": _NUM,
-                "q_d_ned_frd": _QUAT,
-                "rpy_d_rad": _VEC3,
-                "overruns": {"type": "integer"},
-                "record_drops": {"type": "integer"},
-            },
-            "required": ["seq", "t_mono_ns", "period_s", "compute_us", "mode", "failsafe", "sent"],
-        },
-    ),
+    "/loop": ("companion.LoopRecord", schema(LoopRecord, "One control loop. ENU/FLU unless a name says ned; "
+                                                         "thrust_norm is 0..1.")),
     "/vo": (
         "companion.VoSample",
         {
@@ -105,23 +70,8 @@ TOPICS: dict[str, tuple[str, dict]] = {
         },
     ),
     "/telemetry": ("companion.Telemetry", {"type": "object", "description": "Vehicle telemetry (MAVLink fields as received)."}),
-    "/events": (
-        "companion.Event",
-        {
-            "type": "object",
-            "properties": {"kind": {"type": "string"}, "detail": {"type": "string"}, "seq": {"type": "integer"}},
-            "required": ["kind"],
-        },
-    ),
-    "/controller/snapshot": (
-        "companion.ControllerSnapshot",
-        {
-            "type": "object",
-            "description": "Controller state (W_hat, eps_hat, ...) after loop `seq`: a replay starts from here.",
-            "properties": {"seq": {"type": "integer"}, "state": {"type": "object"}},
-            "required": ["seq", "state"],
-        },
-    ),
+    "/events": ("companion.Event", schema(EventRecord)),
+    "/controller/snapshot": ("companion.ControllerSnapshot", schema(SnapshotRecord)),
 }
 
 
@@ -145,7 +95,10 @@ def _np_default(o: Any) -> Any:
 
 
 def encode_json(obj: Any) -> bytes:
-    """Compact JSON; numpy arrays as lists; NaN/inf as null (the slow path only when there are any)."""
+    """Compact JSON of a dict or a record (``to_dict``, companion.daemon.records); numpy arrays as
+    lists; NaN/inf as null (the slow path only when there are any)."""
+    if hasattr(obj, "to_dict"):
+        obj = obj.to_dict()
     text = json.dumps(obj, separators=(",", ":"), default=_np_default)
     if "NaN" in text or "Infinity" in text:
         text = json.dumps(to_jsonable(obj), separators=(",", ":"))
@@ -218,8 +171,9 @@ class Recorder:
     def drops(self) -> int:
         return self.stats.drops
 
-    def offer(self, topic: str, obj: dict, log_time_ns: int | None = None) -> bool:
-        """Queue one message; never blocks. Returns False (and counts a drop) when the queue is full."""
+    def offer(self, topic: str, obj: Any, log_time_ns: int | None = None) -> bool:
+        """Queue one message (a dict, or a record: encoded on the writer thread); never blocks.
+        Returns False (and counts a drop) when the queue is full."""
         if topic not in TOPICS:
             raise KeyError(f"recorder: unknown topic {topic!r}; known: {sorted(TOPICS)}")
         t = self.clock_ns() if log_time_ns is None else int(log_time_ns)
@@ -386,3 +340,8 @@ def read_mcap(path: str | pathlib.Path) -> McapContents:
         elif not isinstance(rec, Schema):
             handle(rec)
     return McapContents(messages=messages, metadata=metadata, complete=complete)
+
+
+def loop_records(contents: McapContents) -> list[tuple[int, LoopRecord]]:
+    """The ``/loop`` messages of a file as `LoopRecord` (log time ns, record), older records included."""
+    return [(t, LoopRecord.from_dict(m)) for t, m in contents.messages.get("/loop", [])]

@@ -173,7 +173,7 @@ def test_flight_hover_jumps_takeover_geofence(rig):
         assert kind in events, events
 
     # the log replays exactly: every recorded command comes out of the controller again
-    from companion.commands.replay import replay
+    from companion.replay import replay
 
     r = replay(path)
     print(f"replay: {r}")
@@ -240,7 +240,7 @@ def test_vo_gap_held_then_vo_nan_lands(rig):
     sent_q = [m["q_d_ned_frd"] for _, m in c.messages["/loop"] if m.get("sent")]
     assert sent_q and all(all(x is not None and math.isfinite(x) for x in q) for q in sent_q), "no NaN ever sent"
     assert "bad_input" not in mock.proc.text(), "the vehicle never received a non-finite command"
-    from companion.commands.replay import replay
+    from companion.replay import replay
 
     r = replay(d.status()["recording"])  # exact also through the VO grace (held, levelled inputs)
     assert any(m.get("vo_hold") for _, m in c.messages["/loop"])

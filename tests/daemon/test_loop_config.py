@@ -1,4 +1,4 @@
-"""Scheduler on an injected clock, the latest-value slot, control_step's edge, and daemon config errors."""
+"""Scheduler on an injected clock, control_step's edge (limits applied once, in the cascade), and daemon config errors."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from companion.control.cascade import PositionCascade, Reference
 from companion.daemon.config import load_daemon_config
 from companion.daemon.estimate import EstimateState
 from companion.frames import euler_from_quat, q_enu_flu_from_q_ned_frd
-from companion.daemon.loop import CommandSlot, FixedRateScheduler, control_step
+from companion.daemon.app import daemon_cascade
+from companion.daemon.loop import FixedRateScheduler, control_step
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SITL = ROOT / "configs/daemon/sitl.yaml"
@@ -60,32 +61,18 @@ def test_scheduler_rejects_bad_rate():
         FixedRateScheduler(0.0, lambda *a: None)
 
 
-def test_command_slot_is_latest_value_and_drops_stale():
-    clock = FakeClock()
-
-    async def main():
-        slot = CommandSlot(clock, max_age_ns=20_000_000)
-        slot.put("a")
-        slot.put("b")
-        assert slot.take() == "b" and slot.replaced == 1
-        assert slot.take() is None
-        slot.put("c")
-        clock.t += 30_000_000
-        assert slot.take() is None and slot.expired == 1
-
-    asyncio.run(main())
-
-
 def _est(p, v=(0, 0, 0), yaw=0.0, off=0.0):
     return EstimateState(True, 0.0, np.array(p, float), np.array(v, float), np.array([1.0, 0, 0, 0]), yaw,
                          np.zeros(3), off, 0)
 
 
-def _hovering_cascade() -> PositionCascade:
-    """A cascade whose eps_hat has learned a hover thrust of 0.5 (without it u_z ~ 0: no tilt possible)."""
+def _hovering_cascade(thrust_max_norm: float = 0.9, tilt_max_rad: float = math.radians(35)) -> PositionCascade:
+    """The daemon's cascade (failsafe limits folded in) whose eps_hat has learned a hover thrust of
+    0.5 (without it u_z ~ 0: no tilt possible)."""
     from companion.control.neural_fxsmc import NeuralFxSMCState
 
-    cascade = PositionCascade(load_controller_config(ROOT / "configs/vehicle.yaml"))
+    cascade = daemon_cascade(load_controller_config(ROOT / "configs/vehicle.yaml"), thrust_max_norm,
+                             math.degrees(tilt_max_rad))
     s = cascade.snapshot()
     cascade.restore(NeuralFxSMCState(s.w_hat, np.array([0.0, 0.0, -0.5]), s.centres))
     return cascade
@@ -94,7 +81,7 @@ def _hovering_cascade() -> PositionCascade:
 def test_control_step_lateral_sign_and_frame_out():
     cascade = _hovering_cascade()
     # the vehicle is 1 m west of the reference (ENU x = -1): it must tilt to accelerate east
-    cmd = control_step(cascade, _est([-1.0, 0, 1]), Reference.hold([0, 0, 1], 0.0), 0.01, False, 0.9, math.radians(35))
+    cmd = control_step(cascade, _est([-1.0, 0, 1]), Reference.hold([0, 0, 1], 0.0), 0.01, False)
     assert cmd.finite and 0.0 < cmd.thrust_norm <= 0.9
     q_enu = q_enu_flu_from_q_ned_frd(cmd.q_d_ned_frd)
     from companion.frames import quat_to_rot
@@ -103,20 +90,19 @@ def test_control_step_lateral_sign_and_frame_out():
     # in NED the same target pitches the nose... heading east (yaw_enu 0) is NED yaw +90 deg
     assert math.isclose(euler_from_quat(cmd.q_d_ned_frd)[2], math.pi / 2, abs_tol=1e-6)
     # a mission-frame yaw offset (VO re-based) rotates q_d's heading by it
-    cmd2 = control_step(cascade, _est([0, 0, 1], off=0.5), Reference.hold([0, 0, 1], 0.0), 0.01, False, 0.9, 0.6)
+    cmd2 = control_step(_hovering_cascade(0.9, 0.6), _est([0, 0, 1], off=0.5), Reference.hold([0, 0, 1], 0.0), 0.01, False)
     assert math.isclose(euler_from_quat(q_enu_flu_from_q_ned_frd(cmd2.q_d_ned_frd))[2], 0.5, abs_tol=1e-6)
 
 
 def test_control_step_nan_never_leaves_finite():
-    cascade = PositionCascade(load_controller_config(ROOT / "configs/vehicle.yaml"))
-    cmd = control_step(cascade, _est([math.nan, 0, 1]), Reference.hold([0, 0, 1]), 0.01, False, 0.9, 0.6)
+    cascade = daemon_cascade(load_controller_config(ROOT / "configs/vehicle.yaml"), 0.9, math.degrees(0.6))
+    cmd = control_step(cascade, _est([math.nan, 0, 1]), Reference.hold([0, 0, 1]), 0.01, False)
     assert not cmd.finite
 
 
 def test_control_step_tilt_clamp():
-    cascade = _hovering_cascade()
-    cmd = control_step(cascade, _est([-30.0, 0, 1], v=(-5, 0, 0)), Reference.hold([0, 0, 1]), 0.01, False, 0.9,
-                       math.radians(10))
+    cascade = _hovering_cascade(0.9, math.radians(10))
+    cmd = control_step(cascade, _est([-30.0, 0, 1], v=(-5, 0, 0)), Reference.hold([0, 0, 1]), 0.01, False)
     assert cmd.finite
     r, p, _ = euler_from_quat(q_enu_flu_from_q_ned_frd(cmd.q_d_ned_frd))
     assert math.hypot(r, p) <= math.radians(10) + 1e-6

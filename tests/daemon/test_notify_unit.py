@@ -6,7 +6,7 @@ import configparser
 import pathlib
 import socket
 
-from companion.daemon.app import sd_notify
+from companion.daemon.systemd import sd_notify
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 

@@ -1,0 +1,230 @@
+"""The daemon's modes, their transitions and its failsafes, each in one table.
+
+Modes (`Mode`, a str-Enum: the strings are what status, records and events carry):
+
+============  ==========================================================================
+idle          not controlling
+passive       found the vehicle armed at start: never takes over until told
+shadow        computes and records, sends nothing
+engaging      streams setpoints, requests OFFBOARD, arms for a take-off
+engaged       flying
+taken_over    the pilot left OFFBOARD: bumpless setpoints keep streaming, adaptation frozen,
+              re-engage only on request
+landing       LAND commanded, nothing streamed
+============  ==========================================================================
+
+`TRANSITIONS` maps a mode to what the loop checks in it every period (vehicle state, timers);
+the socket commands (companion.daemon.control_socket) make the requested transitions.
+
+`FAILSAFES` lists the failsafes the loop checks before it computes, in order, while PX4 flies
+the daemon's stream (`flies_our_stream`); the NaN failsafe (`nan_failsafe`) judges the command
+after it is computed. Each one sets the ``failsafe`` field, records one ``failsafe_*`` event per
+episode, and acts as configured in ``failsafe:`` (docs/daemon.md).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from enum import Enum
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+
+from companion.trajectory import TakeoffRamp, UploadedTrajectory
+
+if TYPE_CHECKING:
+    from companion.daemon.app import Daemon
+    from companion.daemon.estimate import EstimateState
+
+#: How long `engaging` may wait for OFFBOARD and arming after the initial stream.
+ENGAGE_TIMEOUT_S = 10.0
+
+
+class Mode(str, Enum):
+    """A daemon mode; equal to (and formatted, JSON-encoded as) its string."""
+
+    IDLE = "idle"
+    PASSIVE = "passive"
+    SHADOW = "shadow"
+    ENGAGING = "engaging"
+    ENGAGED = "engaged"
+    TAKEN_OVER = "taken_over"
+    LANDING = "landing"
+
+    __str__ = str.__str__
+    __format__ = str.__format__
+
+
+class Failsafe(str, Enum):
+    """The daemon's ``failsafe`` field: which failsafe is active."""
+
+    NONE = "none"
+    VO_STALE = "vo_stale"
+    GEOFENCE = "geofence"
+    NAN = "nan"
+
+    __str__ = str.__str__
+    __format__ = str.__format__
+
+
+#: Modes in which the daemon streams setpoints.
+CONTROLLING = frozenset({Mode.ENGAGING, Mode.ENGAGED, Mode.TAKEN_OVER})
+
+
+def flies_our_stream(mode: Mode, in_offboard: bool) -> bool:
+    """Is PX4 flying the daemon's setpoint stream? Engaging/engaged, or taken over while the pilot
+    has switched back to OFFBOARD (then PX4 flies the bumpless stream). While the pilot flies
+    (taken over, not in OFFBOARD) PX4's own failsafes apply and the daemon's do not."""
+    return mode in (Mode.ENGAGING, Mode.ENGAGED) or (mode == Mode.TAKEN_OVER and in_offboard)
+
+
+# --------------------------------------------------------------------- transitions
+def _engaging(d: Daemon, now_ns: int, est: EstimateState) -> None:
+    v = d.link.vehicle
+    in_mode_s = (now_ns - d.mode_t0_ns) * 1e-9
+    since_req_s = (now_ns - d.last_request_ns) * 1e-9
+    if in_mode_s > d.cfg.engage_stream_s + ENGAGE_TIMEOUT_S:
+        d.set_mode(Mode.IDLE if not v.armed else Mode.TAKEN_OVER,
+                   f"engage failed: vehicle still {v.mode}, {'armed' if v.armed else 'disarmed'} after "
+                   f"{in_mode_s:.0f} s (its STATUSTEXT says why)")
+    elif not v.in_offboard:
+        if in_mode_s >= d.cfg.engage_stream_s and since_req_s > 0.5:
+            d.link.request_offboard()  # streaming has run for engage_stream_s, as PX4 requires
+            d.last_request_ns = now_ns
+    elif not v.armed:
+        if since_req_s > 1.0:
+            d.link.arm(True)
+            d.last_request_ns = now_ns
+    else:
+        if d.takeoff is not None:
+            d.ref_source = TakeoffRamp(est.p_enu_m, est.yaw_enu_rad, d.takeoff["altitude_m"], d.takeoff["ramp_s"])
+            d.ref_t0_ns = now_ns
+        d.set_mode(Mode.ENGAGED, f"vehicle in {v.mode}, armed")
+
+
+def _engaged(d: Daemon, now_ns: int, est: EstimateState) -> None:
+    v = d.link.vehicle
+    if not v.armed:
+        d.set_mode(Mode.IDLE, "vehicle disarmed")
+    elif not v.in_offboard:
+        d.set_mode(Mode.TAKEN_OVER, f"vehicle left OFFBOARD for {v.mode}: bumpless setpoints, adaptation frozen")
+    elif d.takeoff is not None:
+        if (now_ns - d.ref_t0_ns) * 1e-9 >= d.takeoff["ramp_s"]:
+            d.event("takeoff_done", f"at {est.p_enu_m[2]:.2f} m")
+            d.takeoff = None
+    elif d.pending_mission is not None:
+        spec, d.pending_mission = d.pending_mission, None
+        d.ref_source, d.ref_t0_ns = UploadedTrajectory(spec, est.p_enu_m), now_ns
+        d.event("mission_start", json.dumps(spec))
+
+
+def _until_disarmed(d: Daemon, now_ns: int, est: EstimateState) -> None:
+    if not d.link.vehicle.armed:
+        d.set_mode(Mode.IDLE, "vehicle disarmed")
+
+
+def _landing(d: Daemon, now_ns: int, est: EstimateState) -> None:
+    v = d.link.vehicle
+    if not v.armed:
+        d.failsafe = Failsafe.NONE
+        d.set_mode(Mode.IDLE, "landed and disarmed")
+    elif v.mode == "AUTO.LAND":
+        d.land_seen = True
+    elif not d.land_seen and (now_ns - d.last_request_ns) * 1e-9 > 1.0:  # once PX4 has landed-moded, a new mode is the pilot's
+        d.link.request_land()
+        d.last_request_ns = now_ns
+
+
+#: mode -> what the loop checks in it each period (idle and shadow: nothing).
+TRANSITIONS: dict[Mode, Callable[[Daemon, int, EstimateState], None]] = {
+    Mode.ENGAGING: _engaging,
+    Mode.ENGAGED: _engaged,
+    Mode.TAKEN_OVER: _until_disarmed,
+    Mode.PASSIVE: _until_disarmed,
+    Mode.LANDING: _landing,
+}
+
+
+def transitions(d: Daemon, now_ns: int, est: EstimateState) -> None:
+    """One period's mode transitions (`TRANSITIONS`)."""
+    step = TRANSITIONS.get(d.mode)
+    if step is not None:
+        step(d, now_ns, est)
+
+
+# --------------------------------------------------------------------- failsafes
+def _vo_stale(d: Daemon, est: EstimateState, now_ns: int) -> bool:
+    fs = d.cfg.failsafe
+    if est.age_s > fs.vo_stale_s:
+        if d.vo_stale_since_ns is None:
+            d.vo_stale_since_ns = now_ns
+            d.failsafe = Failsafe.VO_STALE
+            d.event("failsafe_vo_stale", f"VO age {est.age_s:.2f} s > {fs.vo_stale_s} s: holding last estimate "
+                                         f"for {fs.vo_grace_s} s")
+        if (now_ns - d.vo_stale_since_ns) * 1e-9 > fs.vo_grace_s and fs.vo_action == "land":
+            d.command_land(f"VO stale beyond the {fs.vo_grace_s} s grace (age {est.age_s:.2f} s)")
+            return True
+    elif d.vo_stale_since_ns is not None:
+        d.vo_stale_since_ns = None
+        d.failsafe = Failsafe.NONE
+        d.event("vo_recovered", f"VO age {est.age_s:.3f} s")
+    return False
+
+
+def _geofence(d: Daemon, est: EstimateState, now_ns: int) -> bool:
+    fs = d.cfg.failsafe
+    if fs.geofence_min_m is None:
+        return False
+    p = est.p_enu_m
+    if np.any(p < np.array(fs.geofence_min_m)) or np.any(p > np.array(fs.geofence_max_m)):
+        if d.failsafe != Failsafe.GEOFENCE:  # one event per excursion
+            d.failsafe = Failsafe.GEOFENCE
+            d.event("failsafe_geofence", f"p_enu_m {np.round(p, 2).tolist()} outside "
+                                         f"{list(fs.geofence_min_m)}..{list(fs.geofence_max_m)}")
+        if fs.geofence_action == "land":
+            d.command_land("geofence")
+            return True
+    elif d.failsafe == Failsafe.GEOFENCE:
+        d.failsafe = Failsafe.NONE
+        d.event("geofence_inside", f"p_enu_m {np.round(p, 2).tolist()}")
+    return False
+
+
+@dataclass(frozen=True)
+class FailsafeRule:
+    """One failsafe: what triggers it, which ``failsafe:`` key chooses its action, and its check
+    (``check(daemon, est, now_ns)`` returns True when nothing may be sent this period)."""
+
+    name: Failsafe
+    trigger: str
+    action_key: str
+    check: Callable[[Daemon, EstimateState, int], bool] | None
+
+
+#: Every failsafe of the daemon, in the order the loop checks them.
+FAILSAFES = (
+    FailsafeRule(Failsafe.VO_STALE, "VO older than vo_stale_s: the last estimate is held (levelled) for vo_grace_s",
+                 "vo_action", _vo_stale),
+    FailsafeRule(Failsafe.GEOFENCE, "the estimate outside geofence_min_m..geofence_max_m", "geofence_action", _geofence),
+    FailsafeRule(Failsafe.NAN, "the controller's command not finite: nothing is sent", "nan_action", None),
+)
+
+
+def failsafes(d: Daemon, est: EstimateState, now_ns: int) -> bool:
+    """The pre-compute failsafes of `FAILSAFES`, in order; True when the loop must not send this period
+    (a failsafe switched to landing)."""
+    return any(rule.check(d, est, now_ns) for rule in FAILSAFES if rule.check is not None)
+
+
+def nan_failsafe(d: Daemon, finite: bool, controlling: bool, seq: int) -> None:
+    """The NaN failsafe, after the command is computed: a non-finite one is never sent (one event
+    per episode; LAND if ``failsafe.nan_action`` says so); a finite one ends the episode."""
+    if not finite:
+        if d.failsafe != Failsafe.NAN:
+            d.failsafe = Failsafe.NAN
+            d.event("failsafe_nan", f"controller output not finite at seq {seq}: nothing sent")
+        if controlling and d.cfg.failsafe.nan_action == "land":
+            d.command_land("NaN in the controller")
+    elif d.failsafe == Failsafe.NAN and d.mode != Mode.LANDING:
+        d.failsafe = Failsafe.NONE

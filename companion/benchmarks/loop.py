@@ -1,9 +1,11 @@
 """`companion bench loop`: the daemon's full loop in microseconds, period jitter, and send cost vs MAVSDK.
 
 - ``step_us``: `companion.daemon.loop.control_step` alone (position Neural-FxSMC + Sec III + frame out);
-- ``loop_us``: one whole loop as the daemon runs it: decode a camera datagram, convert, gate,
-  update the estimate, control step, encode and send SET_ATTITUDE_TARGET over UDP loopback, and
-  queue the /loop record to a running MCAP recorder (its writer thread runs concurrently);
+- ``loop_us``: one whole loop, run by the daemon's own code (`companion.daemon.app.Daemon`, engaged,
+  configs/daemon/sitl.yaml): decode a camera datagram, convert, ``Daemon.on_pose`` (gate, estimate,
+  ODOMETRY forwarded, /vo record), then ``Daemon._step`` (modes, failsafes, control step,
+  SET_ATTITUDE_TARGET over UDP loopback, the /loop `LoopRecord` queued to a running MCAP recorder
+  whose writer thread runs concurrently);
 - ``jitter_ms``: `FixedRateScheduler` at 100 and 250 Hz running that loop on the real clock:
   lateness of each start after its absolute deadline (p50, p99, max) and overruns;
 - ``send_us``: one SET_ATTITUDE_TARGET via pymavlink vs MAVSDK's native
@@ -133,27 +135,30 @@ def _mavsdk_send_us(iterations: int) -> dict:
 
 def run(args) -> dict:
     from companion import vo
-    from companion.config import load_controller_config
-    from companion.control.cascade import PositionCascade, Reference
+    from companion.control.cascade import Reference
     from companion.control.neural_fxsmc import NeuralFxSMCState
-    from companion.daemon.estimate import Estimate
-    from companion.daemon.link import Link
+    from companion.daemon.app import Daemon
+    from companion.daemon.config import load_daemon_config
+    from companion.daemon.link import Link, VehicleState
     from companion.daemon.loop import control_step
-    from companion.daemon.recorder import Recorder
-    from companion.daemon.vo_sources import CameraMount, VoGate, pose_from_datagram
+    from companion.daemon.modes import Mode
+    from companion.daemon.vo_sources import CameraMount, pose_from_datagram
+    from companion.trajectory import TakeoffRamp
 
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    cfg = load_controller_config(os.path.join(root, "configs", "vehicle.yaml"))
-    cascade = PositionCascade(cfg)
+    tmp = tempfile.TemporaryDirectory(prefix="bench-loop-")
+    d = Daemon(load_daemon_config(os.path.join(root, "configs", "daemon", "sitl.yaml"), {
+        "recorder.dir": tmp.name, "recorder.queue": 8192, "checkpoint.path": None}))
+    cascade = d.cascade
     s = cascade.snapshot()
     cascade.restore(NeuralFxSMCState(s.w_hat, np.array([0.0, 0.0, -0.5]), s.centres))
+    d.eps_initialised = True
     n = args.iterations
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the daemon does (companion.daemon.app)
     load = os.getloadavg()
     print(f"bench loop: {n} iterations, load average {load[0]:.2f}", file=sys.stderr)
 
     # ---- step alone
-    est0 = Estimate()
     mount = CameraMount.identity()
     rng = np.random.default_rng(0)
 
@@ -164,50 +169,34 @@ def run(args) -> dict:
 
     # the camera's side (encoding) is not part of the loop: datagrams are made beforehand
     datagrams = [datagram(i) for i in range(n + 400)]
-    est0.update(pose_from_datagram(vo.decode(datagrams[0]), mount), False)
+    first = pose_from_datagram(vo.decode(datagrams[0]), mount)
+    d.estimate.update(replace(first, capture_time_us=time.monotonic_ns() // 1000), False)
     ref = Reference.hold([0.0, 0.0, 1.0], 0.0)
-    tilt = math.radians(35)
     for _ in range(200):
-        control_step(cascade, est0.state(time.monotonic_ns() // 1000), ref, 0.01, True, 0.9, tilt)
+        control_step(cascade, d.estimate.state(time.monotonic_ns() // 1000), ref, 0.01, True)
     ts = []
     for _ in range(n):
-        st = est0.state(time.monotonic_ns() // 1000)
+        st = d.estimate.state(time.monotonic_ns() // 1000)
         t0 = time.perf_counter_ns()
-        control_step(cascade, st, ref, 0.01, True, 0.9, tilt)
+        control_step(cascade, st, ref, 0.01, True)
         ts.append(time.perf_counter_ns() - t0)
     step_us = _stats_us(ts)
     print(f"bench loop: step p50 {step_us['p50']:.0f} us", file=sys.stderr)
 
+    # ---- the daemon, engaged in OFFBOARD, holding (0, 0, 1) m
     peer = _Peer()
-    tmp = tempfile.TemporaryDirectory(prefix="bench-loop-")
-    rec = Recorder(tmp.name, {"bench": True}, queue_size=8192)
-    rec.start()
-    link = Link(f"udpout:127.0.0.1:{peer.port}")
-    gate = VoGate()
-    est = Estimate()
+    d.recorder.start()
+    link = d.link = Link(f"udpout:127.0.0.1:{peer.port}")
+    d.mode, d.ref_source, d.ref_t0_ns = Mode.ENGAGED, TakeoffRamp(ref.p_enu_m, 0.0, 0.0, 1.0), time.monotonic_ns()
     counter = [0]
 
     def full_loop(seq: int = 0, deadline_ns: int = 0, period_s: float = 0.01) -> None:
         i = counter[0] = counter[0] + 1
-        t_start = time.monotonic_ns()
-        raw = datagrams[i % len(datagrams)]
-        pose = pose_from_datagram(vo.decode(raw), mount)
-        pose = replace(pose, capture_time_us=t_start // 1000)
-        ok, why = gate.check(pose)
-        if ok:
-            est.update(pose, why == "reset")
-            link.forward_odometry(pose)
-        st = est.state(t_start // 1000)
-        cmd = control_step(cascade, st, ref, 0.01, True, 0.9, tilt)
-        if cmd.finite:
-            link.send_attitude_target(cmd.q_d_ned_frd, cmd.thrust_norm)
-        out = cmd.target.position
-        rec.offer("/loop", {"seq": seq, "t_mono_ns": t_start, "deadline_ns": deadline_ns, "period_s": period_s,
-                            "compute_us": 0.0, "mode": "bench", "failsafe": "none", "sent": True, "p_enu_m": st.p_enu_m,
-                            "v_enu_m_s": st.v_enu_m_s, "e_p_enu_m": st.p_enu_m - ref.p_enu_m, "S": out.S, "chi": out.chi,
-                            "max_phi": out.max_phi, "w_hat_norm": out.w_norm, "eps_hat": out.eps_hat, "u_p": cmd.target.u_p,
-                            "thrust_norm": cmd.thrust_norm, "q_d_ned_frd": cmd.q_d_ned_frd,
-                            "rpy_d_rad": cmd.target.euler_d_rad}, t_start)
+        if i % 50 == 1:  # the vehicle's HEARTBEAT (2 Hz on PX4): armed, in OFFBOARD
+            link.vehicle = VehicleState(heartbeat_t_s=link.now_s(), armed=True, custom_mode=6 << 16, mode="OFFBOARD")
+        pose = pose_from_datagram(vo.decode(datagrams[i % len(datagrams)]), mount)
+        d.on_pose(replace(pose, capture_time_us=time.monotonic_ns() // 1000))
+        d._step(seq, deadline_ns or time.monotonic_ns(), period_s)
 
     try:
         for _ in range(200):
@@ -244,8 +233,8 @@ def run(args) -> dict:
                 print(f"bench loop: {rate} Hz spin {spin_s * 1e3:g} ms: lateness p99 {out[str(rate)]['p99']:.2f} ms",
                       file=sys.stderr)
     finally:
-        rec.close()
-        drops = rec.drops
+        d.recorder.close()
+        drops = d.recorder.drops
         peer.close()
         asyncio.run(_close(link))
         tmp.cleanup()

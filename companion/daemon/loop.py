@@ -4,9 +4,10 @@
 Neural-FxSMC + Sec III conversion with its limits (``companion.control.cascade.PositionCascade``,
 built with the daemon's failsafe limits folded in: the one place limits are applied), then the
 one conversion to PX4's frame: q_d is rotated from the mission frame into the VO frame PX4 fuses
-(``EstimateState.yaw_vo_from_mission_rad``) and from ENU/FLU to NED/FRD. The finished command is
-checked for finiteness once, here: a non-finite value anywhere makes it ``finite = False`` and
-the caller never sends it.
+(``EstimateState.yaw_vo_from_mission_rad``) and from ENU/FLU to NED/FRD. Finiteness is checked
+once, here, on everything the command is built from: a non-finite value anywhere makes it
+``finite = False`` (NaN values) and the caller never sends it (the link's refusal of a bad
+setpoint stays as the last line, companion.daemon.link).
 
 `FixedRateScheduler` runs a callback on absolute deadlines ``t0 + k * period`` of one injected
 clock (no drift); a callback that ends after the next deadline counts an overrun and the missed
@@ -47,12 +48,12 @@ def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, d
     (tilt, thrust); this only changes frames and checks the result once.
     """
     target = cascade.step(est.p_enu_m, est.v_enu_m_s, ref, dt_s, adapt=adapt)
-    q_vo = quat_mul(quat_from_euler(0.0, 0.0, est.yaw_vo_from_mission_rad), target.q_enu_flu_d)
-    q = q_ned_frd_from_q_enu_flu(q_vo)
-    thrust = float(target.thrust)
-    if not (target.position.finite and math.isfinite(thrust) and np.isfinite(q).all()):
+    # the one finiteness check: everything the command is built from (rotations of finite unit
+    # quaternions stay finite)
+    if not (target.finite and math.isfinite(est.yaw_vo_from_mission_rad)):
         return Command(np.full(4, np.nan), math.nan, False, target)
-    return Command(q, thrust, True, target)
+    q_vo = quat_mul(quat_from_euler(0.0, 0.0, est.yaw_vo_from_mission_rad), target.q_enu_flu_d)
+    return Command(q_ned_frd_from_q_enu_flu(q_vo), float(target.thrust), True, target)
 
 
 @dataclass

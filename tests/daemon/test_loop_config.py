@@ -108,6 +108,27 @@ def test_control_step_tilt_clamp():
     assert math.hypot(r, p) <= math.radians(10) + 1e-6
 
 
+def test_control_step_checks_the_finished_command():
+    """A non-finite value that enters after the cascade (the VO frame's heading) is caught too:
+    finiteness is judged on everything the sent command is built from."""
+    cmd = control_step(_hovering_cascade(), _est([0, 0, 1], off=math.nan), Reference.hold([0, 0, 1]), 0.01, False)
+    assert cmd.target.finite and not cmd.finite and np.isnan(cmd.q_d_ned_frd).all() and math.isnan(cmd.thrust_norm)
+
+
+def test_failsafe_limits_fold_into_the_cascade():
+    """failsafe.thrust_max_norm / tilt_max_deg tighter than the controller's: the cascade applies
+    them (once, with its anti-windup); looser ones change nothing."""
+    loose = _hovering_cascade(0.9, math.radians(35))
+    assert loose.tilt_max_deg == 20.0 and not loose.tilt_bound_by_extra  # configs/vehicle.yaml: 20 deg, 0.9
+    tight = _hovering_cascade(0.3, math.radians(10))
+    assert tight.tilt_max_deg == 10.0 and tight.tilt_bound_by_extra
+    cmd = control_step(tight, _est([0, 0, -5.0]), Reference.hold([0, 0, 1]), 0.01, True)  # far below: full thrust
+    assert cmd.finite and cmd.thrust_norm == 0.3 and cmd.target.thrust_saturated
+    eps0 = tight.snapshot().eps_hat.copy()
+    control_step(tight, _est([0, 0, -5.0]), Reference.hold([0, 0, 1]), 0.01, True)
+    np.testing.assert_array_equal(tight.snapshot().eps_hat, eps0)  # clamped: no axis adapts
+
+
 def test_shipped_daemon_configs_load():
     for path in (ROOT / "configs/daemon").glob("*.yaml"):
         cfg = load_daemon_config(path)

@@ -161,10 +161,11 @@ _LOOP_OUT = tuple(n for n in _LOOP_KINDS if n != "vo_hold")
 
 
 # --------------------------------------------------------------------- jsonschema
-_JSON = {"bool": {"type": "boolean"}, "int": {"type": "integer"}, "float": {"type": "number"}, "str": {"type": "string"},
+_NUM = {"type": ["number", "null"]}  # a non-finite float is written as null
+_JSON = {"bool": {"type": "boolean"}, "int": {"type": "integer"}, "float": _NUM, "str": {"type": "string"},
          "dict": {"type": "object"},
-         "vec3": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
-         "quat": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4}}
+         "vec3": {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3},
+         "quat": {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4}}
 
 
 def _properties(cls) -> tuple[dict, list[str]]:

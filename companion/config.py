@@ -1,8 +1,9 @@
 """Controller configuration: YAML -> validated, frozen dataclasses.
 
-Every rejection raises :class:`ConfigError` naming the key (dotted path), the value found and the
-allowed range, e.g. ``position.r2 = 2.5: allowed 1 < r2 < r1 < 2``. The small ``require_*``
-helpers are public so other configuration loaders (daemon, scenarios, missions) can reuse them.
+Every rejection raises :class:`companion.validate.ConfigError` naming the file, the key (dotted
+path), the value found and the allowed range, e.g. ``position.r2 = 2.5: allowed 1 < r2 < r1 < 2``.
+The dataclasses are in :mod:`companion.control.params` (re-exported here); the ranges are declared
+once below, the defaults once on the dataclasses.
 
 Layout of a controller file (``configs/sim.yaml``, ``configs/vehicle.yaml``)::
 
@@ -38,194 +39,40 @@ m > 1/tanh(1), alpha, beta > 1; plus Routh-Hurwitz of the linearised position lo
 
 from __future__ import annotations
 
-import math
 import pathlib
-from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
-import yaml
 
-TANH1_INV = 1.0 / math.tanh(1.0)
-THRUST_UNITS = ("newton", "normalized")
-GAIN_UNITS = ("output", "acceleration")
-#: default hover_thrust_range as fractions of output.thrust_max
-HOVER_RANGE_DEFAULT_FRAC = (0.1, 0.6)
+from companion.control.params import (  # noqa: F401 (re-exported: the CLI and tests import them from here)
+    GAIN_UNITS,
+    HOVER_RANGE_DEFAULT_FRAC,
+    TANH1_INV,
+    THRUST_UNITS,
+    ControllerConfig,
+    OutputParams,
+    RbfParams,
+    SubsystemParams,
+)
+from companion.validate import POSITIVE, Choice, ConfigError, Flag, Num, Reader, Vec, default_of, load_yaml  # noqa: F401
 
-
-class ConfigError(ValueError):
-    """A configuration value is missing, of the wrong type, or outside its allowed range."""
-
-    def __init__(self, key: str, value: Any, allowed: str, source: str | None = None):
-        self.key, self.value, self.allowed, self.source = key, value, allowed, source
-        where = f"{source}: " if source else ""
-        super().__init__(f"{where}{key} = {value!r}: allowed {allowed}")
-
-
-# ----------------------------------------------------------------------------- helpers (reusable)
-
-
-def require_number(key: str, value: Any) -> float:
-    """A finite real number (bools rejected)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(key, value, "a finite number")
-    return float(value)
-
-
-def require_range(
-    key: str,
-    value: Any,
-    lo: float | None = None,
-    hi: float | None = None,
-    *,
-    lo_open: bool = False,
-    hi_open: bool = False,
-    allowed: str | None = None,
-) -> float:
-    """A finite number inside ``[lo, hi]`` (``(lo`` / ``hi)`` when open). ``None`` = unbounded."""
-    x = require_number(key, value)
-    bad = (lo is not None and (x <= lo if lo_open else x < lo)) or (
-        hi is not None and (x >= hi if hi_open else x > hi)
-    )
-    if bad:
-        if allowed is None:
-            left = "-inf" if lo is None else f"{lo:g}"
-            right = "inf" if hi is None else f"{hi:g}"
-            allowed = f"{'(' if lo_open or lo is None else '['}{left}, {right}{')' if hi_open or hi is None else ']'}"
-        raise ConfigError(key, value, allowed)
-    return x
-
-
-def require_positive(key: str, value: Any) -> float:
-    """A finite number > 0."""
-    return require_range(key, value, 0.0, None, lo_open=True, allowed="> 0")
-
-
-def require_int(key: str, value: Any, lo: int = 0, hi: int | None = None) -> int:
-    """An integer in ``[lo, hi]``."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo or (hi is not None and value > hi):
-        raise ConfigError(key, value, f"an integer in [{lo}, {'inf' if hi is None else hi}]")
-    return value
-
-
-def require_choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
-    """One of ``choices``."""
-    if value not in choices:
-        raise ConfigError(key, value, "one of " + ", ".join(choices))
-    return value
-
-
-def require_vector(key: str, value: Any, n: int = 3, check=None) -> tuple[float, ...]:
-    """A list of ``n`` numbers (a single number is broadcast); ``check(key_i, x)`` validates each."""
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        value = [value] * n
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise ConfigError(key, value, f"a number or a list of {n} numbers")
-    check = check or require_number
-    return tuple(check(f"{key}[{i}]", x) for i, x in enumerate(value))
-
-
-def require_mapping(key: str, value: Any, allowed_keys: tuple[str, ...]) -> Mapping[str, Any]:
-    """A mapping whose keys are all in ``allowed_keys`` (typos are errors, not silently ignored)."""
-    if not isinstance(value, Mapping):
-        raise ConfigError(key or "<top>", value, f"a mapping with keys {', '.join(allowed_keys)}")
-    for k in value:
-        if k not in allowed_keys:
-            name = f"{key}.{k}" if key else str(k)
-            raise ConfigError(name, value[k], f"a known key ({', '.join(allowed_keys)})")
-    return value
-
-
-def require_key(key: str, mapping: Mapping[str, Any], name: str, default: Any = ...) -> Any:
-    """``mapping[name]``; missing without a default is an error naming ``key.name``."""
-    if name in mapping:
-        return mapping[name]
-    if default is ...:
-        raise ConfigError(f"{key}.{name}" if key else name, None, "a value (the key is required)")
-    return default
-
-
-# ----------------------------------------------------------------------------- dataclasses
-
-
-@dataclass(frozen=True)
-class RbfParams:
-    """RBF network of eq (11): ``neurons`` Gaussian units of width ``width`` (dimensionless, in the
-    normalised input space), weights initialised to ``weight_init``, centres uniform in
-    ``[-centre_half_range, centre_half_range]^9`` from ``seed``. ``input_scale`` = (e, e_dot, ref)
-    scales: the 9 inputs ``[e, e_dot, ref]`` enter as ``tanh(x / scale)`` (see rbfn.py)."""
-
-    neurons: int = 70
-    width: float = 1.0
-    weight_init: float = 0.01
-    centre_half_range: float = 0.5
-    seed: int = 1
-    input_scale: tuple[float, float, float] = (1.0, 1.0, 10.0)
-
-
-@dataclass(frozen=True)
-class SubsystemParams:
-    """Gains of one 3-axis Neural-FxSMC subsystem (position eq 15-19 or attitude eq 20-22).
-
-    Per-axis vectors are tuples of 3, except ``rho1`` / ``rho2``: read-only (3,) arrays, so that
-    ``dt / rho`` works per axis (a scalar in YAML is broadcast; the paper's rho is a scalar).
-    ``lam`` is the diagonal of Lambda (k3 of eq 12; > 0, what Appendix B needs),
-    ``m`` the chi exponent gain (> 1/tanh(1)), ``xi_floor`` >= 0 a floor on Xi used inside the
-    update laws only (0 reproduces eq 19/22 exactly; see docs/paper.md, "stall at rest").
-    ``gain_unit``: ``"output"`` (Lambda, 1/rho in the output unit, the paper's) or
-    ``"acceleration"`` (Lambda in (m/s^2)/m, 1/rho in m/s^2 units, converted inside the controller
-    by m_hat = hover_hat / g). ``hover_thrust_range``: (lo, hi) of the hover thrust in the output
-    unit (clamp of hover_hat; the airframes the validation covers), None for attitude.
-    """
-
-    k1: tuple[float, float, float]
-    k2: tuple[float, float, float]
-    r1: float
-    r2: float
-    lam: tuple[float, float, float]
-    m: tuple[float, float, float]
-    alpha: float
-    beta: float
-    rho1: np.ndarray
-    rho2: np.ndarray
-    varsigma: float
-    xi_floor: float
-    rbf: RbfParams
-    gain_unit: str = "output"
-    hover_thrust_range: tuple[float, float] | None = None
-    accel_feedforward: bool = False
-
-
-@dataclass(frozen=True)
-class OutputParams:
-    """Actuator limits. ``thrust_unit`` is ``"newton"`` or ``"normalized"`` (0..1, what PX4 takes);
-    the position gains and ``thrust_min/max`` are in that unit. The controller never uses mass or
-    gravity. ``tilt_max_deg`` limits the angle between the thrust vector and ENU z (up).
-    ``torque_max_nm`` bounds |torque| per FLU body axis (attitude subsystem)."""
-
-    thrust_unit: str
-    thrust_min: float
-    thrust_max: float
-    tilt_max_deg: float
-    torque_max_nm: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """The whole cascade: output limits, position and attitude subsystems; ``source`` = file path."""
-
-    output: OutputParams
-    position: SubsystemParams
-    attitude: SubsystemParams
-    source: str = ""
-
-
-# ----------------------------------------------------------------------------- parsing
-
-_RBF_KEYS = ("neurons", "width", "weight_init", "centre_half_range", "seed", "input_scale")
-_SUB_KEYS = ("k1", "k2", "r1", "r2", "lambda", "m", "alpha", "beta", "rho1", "rho2", "varsigma", "xi_floor", "rbf",
-             "gain_unit", "hover_thrust_range", "accel_feedforward")
-_OUT_KEYS = ("thrust_unit", "thrust_min", "thrust_max", "tilt_max_deg", "torque_max_nm")
+# ----------------------------------------------------------------------------- the rules, declared once
+R2 = Num(1.0, 2.0, lo_open=True, hi_open=True, allowed="1 < r2 < r1 < 2", doc="NFTSS exponent, eq (15)")
+GAIN = Vec(POSITIVE, broadcast=True)  # k1, k2, rho1, rho2: per axis, > 0
+LAMBDA = Vec(Num(0.0, None, lo_open=True, allowed="> 0 (Lambda positive definite, Appendix B)"), broadcast=True)
+M_EXP = Vec(Num(TANH1_INV, None, lo_open=True, allowed=f"> 1/tanh(1) = {TANH1_INV:.4f}"), broadcast=True)
+ALPHA = Num(1.0, None, lo_open=True, allowed="> 1 (alpha >> 1, eq 6)")
+BETA = Num(1.0, None, lo_open=True, allowed="> 1 (beta >> 1, eq 6)")
+VARSIGMA = Num(0.0, None, lo_open=True, allowed="> 0 (the leak of eq 19 bounds W_hat, Appendix B)")
+XI_FLOOR = Num(0.0, None, allowed=">= 0")
+XI_FLOOR_DEFAULT = 0.0  # the paper's law (no floor)
+NEURONS = Num(1, 10000, integer=True)
+SEED = Num(0, None, integer=True)
+ANY = Num()
+THRUST_MIN = Num(0.0, None, allowed=">= 0")
+TILT_MAX_DEG = Num(0.0, 89.0, lo_open=True, allowed="(0, 89] degrees", unit="deg")
+TORQUE_MAX_NM = Vec(POSITIVE, broadcast=True)
+_POSITION_ONLY = ("gain_unit", "hover_thrust_range", "accel_feedforward")
 
 
 def _read_only(values) -> np.ndarray:
@@ -234,70 +81,73 @@ def _read_only(values) -> np.ndarray:
     return a
 
 
-def parse_rbf(key: str, raw: Any) -> RbfParams:
-    d = require_mapping(key, raw, _RBF_KEYS)
-    scale_key = f"{key}.input_scale"
-    scale = require_mapping(scale_key, require_key(key, d, "input_scale"), ("e", "e_dot", "ref"))
-    return RbfParams(
-        neurons=require_int(f"{key}.neurons", d.get("neurons", 70), 1, 10000),
-        width=require_positive(f"{key}.width", require_key(key, d, "width")),
-        weight_init=require_number(f"{key}.weight_init", d.get("weight_init", 0.01)),
-        centre_half_range=require_positive(f"{key}.centre_half_range", d.get("centre_half_range", 0.5)),
-        seed=require_int(f"{key}.seed", d.get("seed", 1)),
-        input_scale=tuple(require_positive(f"{scale_key}.{n}", require_key(scale_key, scale, n)) for n in ("e", "e_dot", "ref")),
+def parse_rbf(r: Reader) -> RbfParams:
+    """The ``rbf`` section of a subsystem (eq 11)."""
+    r.raw("input_scale")  # required: a missing one is named
+    scale = r.sub("input_scale")
+    d = lambda name: default_of(RbfParams, name)  # noqa: E731
+    out = RbfParams(
+        neurons=r.get("neurons", NEURONS, d("neurons")),
+        width=r.get("width", POSITIVE),
+        weight_init=r.get("weight_init", ANY, d("weight_init")),
+        centre_half_range=r.get("centre_half_range", POSITIVE, d("centre_half_range")),
+        seed=r.get("seed", SEED, d("seed")),
+        input_scale=tuple(scale.get(n, POSITIVE) for n in ("e", "e_dot", "ref")),
     )
+    scale.done()
+    r.done()
+    return out
 
 
-def parse_subsystem(key: str, raw: Any, thrust_max: float | None = None) -> SubsystemParams:
+def parse_subsystem(r: Reader, thrust_max: float | None = None) -> SubsystemParams:
     """Validate one subsystem against the conditions of the stability proof (Appendix B, eq (19)
     substituted; docs/paper.md "Validation"): 1 < r2 < r1 < 2, K1, K2 > 0, Lambda > 0 (positive
     definite; the paper's k3 > 0.5 is not needed, the 1/2 belongs to the leak term),
     m > 1/tanh(1) (eq 6), alpha, beta > 1, rho1, rho2 > 0, varsigma > 0 (the leak bounds W_hat),
     xi_floor >= 0. ``thrust_max`` (output unit) given: a position subsystem (``gain_unit``,
     ``hover_thrust_range`` allowed). The loop's Routh-Hurwitz check is in parse_controller_config."""
-    d = require_mapping(key, raw, _SUB_KEYS)
-    g = lambda name: require_key(key, d, name)  # noqa: E731
-    r2 = require_range(f"{key}.r2", g("r2"), 1.0, 2.0, lo_open=True, hi_open=True, allowed="1 < r2 < r1 < 2")
-    r1 = require_range(f"{key}.r1", g("r1"), r2, 2.0, lo_open=True, hi_open=True, allowed=f"1 < r2 < r1 < 2 (r2 = {r2:g})")
-    pos = lambda k, x: require_positive(k, x)  # noqa: E731
-    unit, hover_range, ff = "output", None, False
+    r2 = r.get("r2", R2)
+    r1 = r.get("r1", R2.between(lo=r2, allowed=f"1 < r2 < r1 < 2 (r2 = {r2:g})"))
+    unit, hover_range, ff = default_of(SubsystemParams, "gain_unit"), None, default_of(SubsystemParams, "accel_feedforward")
     if thrust_max is None:
-        for name in ("gain_unit", "hover_thrust_range", "accel_feedforward"):
-            if name in d:
-                raise ConfigError(f"{key}.{name}", d[name], "only in the position subsystem (the hover thrust scales it)")
+        for name in _POSITION_ONLY:
+            if name in r.data:
+                raise r.fail(name, r.data[name], "allowed only in the position subsystem (the hover thrust scales it)")
     else:
-        unit = require_choice(f"{key}.gain_unit", d.get("gain_unit", "output"), GAIN_UNITS)
-        default = [f * thrust_max for f in HOVER_RANGE_DEFAULT_FRAC]
-        hr = d.get("hover_thrust_range", default)
+        unit = r.get("gain_unit", Choice(GAIN_UNITS), unit)
+        hr = r.raw("hover_thrust_range", [f * thrust_max for f in HOVER_RANGE_DEFAULT_FRAC])
         if not isinstance(hr, (list, tuple)) or len(hr) != 2:
-            raise ConfigError(f"{key}.hover_thrust_range", hr, "a list [lo, hi] in the output unit")
-        lo = require_range(f"{key}.hover_thrust_range[0]", hr[0], 0.0, thrust_max, lo_open=True, hi_open=True,
-                           allowed=f"0 < lo < hi < output.thrust_max = {thrust_max:g}")
-        hi = require_range(f"{key}.hover_thrust_range[1]", hr[1], lo, thrust_max, lo_open=True,
-                           allowed=f"lo = {lo:g} < hi <= output.thrust_max = {thrust_max:g}")
+            raise r.fail("hover_thrust_range", hr, "allowed a list [lo, hi] in the output unit")
+        lo = r.check("hover_thrust_range[0]", Num(0.0, thrust_max, lo_open=True, hi_open=True,
+                     allowed=f"0 < lo < hi < output.thrust_max = {thrust_max:g}"), hr[0])
+        hi = r.check("hover_thrust_range[1]", Num(lo, thrust_max, lo_open=True,
+                     allowed=f"lo = {lo:g} < hi <= output.thrust_max = {thrust_max:g}"), hr[1])
         hover_range = (lo, hi)
-        ff = d.get("accel_feedforward", False)
+        ff = r.raw("accel_feedforward", ff)
         if not isinstance(ff, bool) or (ff and unit != "acceleration"):
-            raise ConfigError(f"{key}.accel_feedforward", ff, "true or false; true needs gain_unit: acceleration "
-                              "(the feed-forward m_hat a_ref is scaled by the learned hover thrust)")
-    return SubsystemParams(
-        k1=require_vector(f"{key}.k1", g("k1"), check=pos),
-        k2=require_vector(f"{key}.k2", g("k2"), check=pos),
+            raise r.fail("accel_feedforward", ff, "allowed true or false; true needs gain_unit: acceleration "
+                         "(the feed-forward m_hat a_ref is scaled by the learned hover thrust)")
+    r.raw("rbf")  # required: a missing one is named
+    out = SubsystemParams(
+        k1=r.get("k1", GAIN),
+        k2=r.get("k2", GAIN),
         r1=r1,
         r2=r2,
-        lam=require_vector(f"{key}.lambda", g("lambda"), check=lambda k, x: require_range(k, x, 0.0, None, lo_open=True, allowed="> 0 (Lambda positive definite, Appendix B)")),
-        m=require_vector(f"{key}.m", g("m"), check=lambda k, x: require_range(k, x, TANH1_INV, None, lo_open=True, allowed=f"> 1/tanh(1) = {TANH1_INV:.4f}")),
-        alpha=require_range(f"{key}.alpha", g("alpha"), 1.0, None, lo_open=True, allowed="> 1 (alpha >> 1, eq 6)"),
-        beta=require_range(f"{key}.beta", g("beta"), 1.0, None, lo_open=True, allowed="> 1 (beta >> 1, eq 6)"),
-        rho1=_read_only(require_vector(f"{key}.rho1", g("rho1"), check=pos)),
-        rho2=_read_only(require_vector(f"{key}.rho2", g("rho2"), check=pos)),
-        varsigma=require_range(f"{key}.varsigma", g("varsigma"), 0.0, None, lo_open=True, allowed="> 0 (the leak of eq 19 bounds W_hat, Appendix B)"),
-        xi_floor=require_range(f"{key}.xi_floor", d.get("xi_floor", 0.0), 0.0, None, allowed=">= 0"),
-        rbf=parse_rbf(f"{key}.rbf", g("rbf")),
+        lam=r.get("lambda", LAMBDA),
+        m=r.get("m", M_EXP),
+        alpha=r.get("alpha", ALPHA),
+        beta=r.get("beta", BETA),
+        rho1=_read_only(r.get("rho1", GAIN)),
+        rho2=_read_only(r.get("rho2", GAIN)),
+        varsigma=r.get("varsigma", VARSIGMA),
+        xi_floor=r.get("xi_floor", XI_FLOOR, XI_FLOOR_DEFAULT),
+        rbf=parse_rbf(r.sub("rbf")),
         gain_unit=unit,
         hover_thrust_range=hover_range,
         accel_feedforward=ff,
     )
+    r.done()
+    return out
 
 
 def check_position_loop(p: SubsystemParams, key: str = "position") -> None:
@@ -320,56 +170,35 @@ def check_position_loop(p: SubsystemParams, key: str = "position") -> None:
                               f"raise Lambda or K2, or rho2")
 
 
-def parse_output(key: str, raw: Any) -> OutputParams:
-    d = require_mapping(key, raw, _OUT_KEYS)
-    unit = require_choice(f"{key}.thrust_unit", require_key(key, d, "thrust_unit"), THRUST_UNITS)
-    tmin = require_range(f"{key}.thrust_min", d.get("thrust_min", 0.0), 0.0, None, allowed=">= 0")
-    hi = 1.0 if unit == "normalized" else None
-    tmax = require_range(
-        f"{key}.thrust_max", require_key(key, d, "thrust_max"), tmin, hi, lo_open=True,
-        allowed=f"thrust_min < thrust_max{' <= 1 (normalized)' if hi else ''}",
-    )
-    return OutputParams(
-        thrust_unit=unit,
-        thrust_min=tmin,
-        thrust_max=tmax,
-        tilt_max_deg=require_range(f"{key}.tilt_max_deg", require_key(key, d, "tilt_max_deg"), 0.0, 89.0, lo_open=True, allowed="(0, 89] degrees"),
-        torque_max_nm=require_vector(f"{key}.torque_max_nm", require_key(key, d, "torque_max_nm"), check=lambda k, x: require_positive(k, x)),
-    )
+def parse_output(r: Reader) -> OutputParams:
+    """The ``output`` section: thrust unit and limits, tilt and torque limits."""
+    unit = r.get("thrust_unit", Choice(THRUST_UNITS))
+    tmin = r.get("thrust_min", THRUST_MIN, 0.0)
+    normalized = unit == "normalized"
+    tmax = r.get("thrust_max", Num(tmin, 1.0 if normalized else None, lo_open=True,
+                                   allowed=f"thrust_min < thrust_max{' <= 1 (normalized)' if normalized else ''}"))
+    out = OutputParams(thrust_unit=unit, thrust_min=tmin, thrust_max=tmax,
+                       tilt_max_deg=r.get("tilt_max_deg", TILT_MAX_DEG),
+                       torque_max_nm=r.get("torque_max_nm", TORQUE_MAX_NM))
+    r.done()
+    return out
 
 
 def parse_controller_config(raw: Any, source: str = "") -> ControllerConfig:
     """Validate a parsed YAML document (a mapping). Errors carry ``source`` in their message."""
+    r = Reader(raw, source or None)
+    for name in ("output", "position", "attitude"):
+        r.raw(name)  # required sections, named when missing
+    output = parse_output(r.sub("output"))
+    position = parse_subsystem(r.sub("position"), thrust_max=output.thrust_max)
     try:
-        d = require_mapping("", raw, ("output", "position", "attitude"))
-        output = parse_output("output", require_key("", d, "output"))
-        position = parse_subsystem("position", require_key("", d, "position"), thrust_max=output.thrust_max)
         check_position_loop(position)
-        return ControllerConfig(
-            output=output,
-            position=position,
-            attitude=parse_subsystem("attitude", require_key("", d, "attitude")),
-            source=source,
-        )
     except ConfigError as exc:
-        if source and exc.source is None:
-            raise ConfigError(exc.key, exc.value, exc.allowed, source) from None
-        raise
-
-
-def load_yaml(path: str | pathlib.Path) -> Any:
-    """Parse a YAML file; a syntax error becomes a ConfigError naming the file and line."""
-    path = pathlib.Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError("<file>", str(path), f"a readable file ({exc.strerror})") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}" if mark else "somewhere"
-        raise ConfigError("<yaml>", where, "valid YAML", str(path)) from None
+        raise exc.at(source or None) from None
+    cfg = ControllerConfig(output=output, position=position, attitude=parse_subsystem(r.sub("attitude")),
+                           source=source)
+    r.done()
+    return cfg
 
 
 def load_controller_config(path: str | pathlib.Path) -> ControllerConfig:

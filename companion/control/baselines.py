@@ -42,7 +42,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from companion.config import ControllerConfig
+from companion.control.params import ControllerConfig
 from companion.control.cascade import THRUST_UNIT_LABEL, AttitudeTarget, Reference, thrust_to_attitude
 from companion.control.neural_fxsmc import NeuralFxSMCOutput
 from companion.control.rbfn import RBFN

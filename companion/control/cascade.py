@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config import ControllerConfig
+from companion.control.params import ControllerConfig
 from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState
 
 THRUST_UNIT_LABEL = {"newton": "N", "normalized": "normalized"}

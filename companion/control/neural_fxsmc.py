@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config import SubsystemParams
+from companion.control.params import SubsystemParams
 from companion.control.rbfn import RBFN
 
 G_M_S2 = 9.80665  # standard gravity (physical constant): m_hat = hover_hat / g, gain_unit acceleration

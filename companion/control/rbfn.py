@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.config import RbfParams
+from companion.control.params import RbfParams
 
 
 class RBFN:

@@ -4,9 +4,12 @@ The controller's gains are not copied here: ``controller:`` names a controller f
 (``configs/vehicle.yaml``), resolved relative to the daemon file, loaded with
 ``companion.config.load_controller_config``. Its output must be normalized thrust (what PX4 takes).
 
-Every error is a ``companion.config.ConfigError`` naming the file, the dotted key, the value and
+Every error is a ``companion.validate.ConfigError`` naming the file, the dotted key, the value and
 the allowed range; unknown keys are errors (a typo must not silently disable a failsafe).
-See ``configs/daemon/sitl.yaml`` for every key with its default and docs/daemon.md for meanings.
+Each setting is declared once, on its dataclass field (``setting(spec, default, key=...)``: the
+range, the default and its key in the file); the link and the scheduler check their arguments
+against the same declarations (``spec_of``). See ``configs/daemon/sitl.yaml`` for every key with
+its default and docs/daemon.md for meanings.
 """
 
 from __future__ import annotations
@@ -15,20 +18,22 @@ import pathlib
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from companion.config import (
-    ConfigError,
-    ControllerConfig,
-    load_controller_config,
-    load_yaml,
-    require_choice,
-    require_int,
-    require_key,
-    require_mapping,
-    require_range,
-    require_vector,
-)
+from companion.config import ControllerConfig, load_controller_config
 from companion.control.margins import Conditions, Floors
-from companion.daemon.link import parse_endpoint
+from companion.validate import (
+    Choice,
+    ConfigError,
+    Flag,
+    Num,
+    Reader,
+    Text,
+    Vec,
+    default_of,
+    load_yaml,
+    set_dotted,
+    setting,
+    sym,
+)
 
 #: PX4 parameters `companion preflight` checks, with what a vision-only companion set-up needs.
 #: ("bits", mask): all bits of mask set; ("eq", v); ("in", (...)); ("range", lo, hi).
@@ -42,58 +47,88 @@ DEFAULT_PARAM_RULES: dict[str, tuple] = {
 }
 
 
+
+
+def _endpoint(url: str) -> None:
+    from companion.daemon.link import parse_endpoint  # noqa: PLC0415 (link reads its limits from here)
+
+    parse_endpoint(url)
+
+
+URL = Text(check_fn=_endpoint, doc="a pymavlink endpoint: udpin:HOST:PORT, udpout:HOST:PORT, tcp:..., /dev/tty...:BAUD")
+ID = Num(1, 255, integer=True, doc="MAVLink system/component id")
+PORT = Num(0, 65535, integer=True)
+ACTION = Choice(("land", "none"))
+
+
 @dataclass(frozen=True)
 class LinkConfig:
-    url: str
-    sysid: int = 1
-    compid: int = 191
-    target_sysid: int = 1
-    target_compid: int = 1
-    odometry_rate_hz: float = 40.0
+    url: str = setting(URL)
+    sysid: int = setting(ID, 1)
+    compid: int = setting(ID, 191)
+    target_sysid: int = setting(ID, 1)
+    target_compid: int = setting(ID, 1)
+    odometry_rate_hz: float = setting(Num(10, 100, unit="Hz", doc="ODOMETRY forwarded to EKF2 (it wants 30-50)"), 40.0)
     origin_lat_lon_alt: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+
+
+#: ``link.origin`` keys and their ranges, in the order of ``LinkConfig.origin_lat_lon_alt``.
+ORIGIN = {"lat_deg": Num(-90, 90), "lon_deg": Num(-180, 180), "alt_m": Num(-500, 9000)}
 
 
 @dataclass(frozen=True)
 class VoConfig:
-    source: str = "udp"  # udp | mavlink | replay
-    udp_host: str = "127.0.0.1"
-    udp_port: int = 14660
-    mavlink_url: str | None = None  # own port for ODOMETRY from compid 197; None = the vehicle link
-    replay_path: str | None = None
-    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    mount_t_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    max_jump_m: float = 0.3
-    max_speed_m_s: float = 10.0
+    source: str = setting(Choice(("udp", "mavlink", "replay")), "udp")
+    udp_host: str = setting(Text(), "127.0.0.1", key="udp.host")
+    udp_port: int = setting(PORT, 14660, key="udp.port")
+    #: own port for ODOMETRY from compid 197; None = the vehicle link
+    mavlink_url: str | None = setting(Text(nullable=True, check_fn=_endpoint), None, key="mavlink.url")
+    replay_path: str | None = setting(Text(nullable=True), None, key="replay.path")
+    mount_rpy_deg: tuple[float, float, float] = setting(Vec(sym(180), broadcast=True), (0.0, 0.0, 0.0), key="mount.rpy_deg")
+    mount_t_m: tuple[float, float, float] = setting(Vec(sym(1), broadcast=True), (0.0, 0.0, 0.0), key="mount.t_m")
+    max_jump_m: float = setting(Num(0.01, 10), 0.3, key="gate.max_jump_m")
+    max_speed_m_s: float = setting(Num(0.1, 50), 10.0, key="gate.max_speed_m_s")
     # VO from real sources (issue 10): which clock the camera stamps, who sends ODOMETRY, yaw alignment
-    udp_clock: str = "monotonic"  # monotonic (this machine's CLOCK_MONOTONIC) | sender (its own: mapped)
-    mavlink_sysid: int | None = None  # None = the vehicle's (link.target_sysid)
-    mavlink_compid: int = 197  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
-    timesync_hz: float = 10.0  # TIMESYNC requests to the VIO component (0 = one-way mapping only)
-    yaw_align: str = "auto"  # auto (LOCAL_FRD ODOMETRY) | always | never: align the VO heading to PX4's
+    #: monotonic (this machine's CLOCK_MONOTONIC) | sender (its own: mapped)
+    udp_clock: str = setting(Choice(("monotonic", "sender")), "monotonic", key="udp.clock")
+    mavlink_sysid: int | None = setting(ID, None, key="mavlink.sysid")  # None = the vehicle's (link.target_sysid)
+    mavlink_compid: int = setting(ID, 197, key="mavlink.compid")  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+    #: TIMESYNC requests to the VIO component (0 = one-way mapping only)
+    timesync_hz: float = setting(Num(0.0, 50.0, unit="Hz"), 10.0, key="mavlink.timesync_hz")
+    #: auto (LOCAL_FRD ODOMETRY) | always | never: align the VO heading to PX4's
+    yaw_align: str = setting(Choice(("auto", "always", "never")), "auto")
 
 
 @dataclass(frozen=True)
 class FailsafeConfig:
-    vo_stale_s: float = 0.2
-    vo_grace_s: float = 0.5
-    vo_action: str = "land"  # land | none
-    nan_action: str = "land"
-    geofence_action: str = "land"
-    geofence_min_m: tuple[float, float, float] | None = None  # mission-frame ENU box
+    vo_stale_s: float = setting(Num(0.01, 1.0), 0.2)
+    vo_grace_s: float = setting(Num(0.0, 5.0), 0.5)
+    vo_action: str = setting(ACTION, "land")
+    nan_action: str = setting(ACTION, "land")
+    geofence_action: str = setting(ACTION, "land")
+    geofence_min_m: tuple[float, float, float] | None = None  # mission-frame ENU box (failsafe.geofence)
     geofence_max_m: tuple[float, float, float] | None = None
-    thrust_max_norm: float = 0.9
-    tilt_max_deg: float = 35.0
-    heartbeat_timeout_s: float = 3.0
+    thrust_max_norm: float = setting(Num(0.1, 1.0), 0.9)
+    tilt_max_deg: float = setting(Num(5.0, 60.0, unit="deg"), 35.0)
+    heartbeat_timeout_s: float = setting(Num(0.5, 30), 3.0)
 
 
 @dataclass(frozen=True)
 class PreflightConfig:
-    override: bool = False
+    override: bool = setting(Flag(), False)
     params: Mapping[str, tuple] = field(default_factory=lambda: dict(DEFAULT_PARAM_RULES))
-    yaw_tolerance_deg: float = 5.0
-    min_vo_rate_hz: float = 30.0
-    min_link_rate_hz: float = 10.0
-    max_link_loss_pct: float = 5.0
+    yaw_tolerance_deg: float = setting(Num(0.5, 45), 5.0)
+    min_vo_rate_hz: float = setting(Num(1, 1000), 30.0)
+    min_link_rate_hz: float = setting(Num(0, 10000), 10.0)
+    max_link_loss_pct: float = setting(Num(0, 100), 5.0)
+
+
+#: ``margins`` keys: the floors and the conditions they are checked at (defaults: ``Floors()``).
+MARGIN_FLOORS = {"phase_min_deg": Num(0.0, 90.0), "gain_min_db": Num(0.0, 40.0)}
+MARGIN_CONDITIONS = {"inner_lag_s": Num(0.0, 2.0), "vo_latency_s": Num(0.0, 1.0), "motor_lag_s": Num(0.0, 1.0)}
+MODE_KIND = Choice(("normal", "shadow"))
+ROTATE_MB = Num(0.0625, 65536, unit="MiB")
+ROTATE_MB_DEFAULT = 256
 
 
 @dataclass(frozen=True)
@@ -105,21 +140,21 @@ class DaemonConfig:
     vo: VoConfig
     failsafe: FailsafeConfig
     preflight: PreflightConfig
-    rate_hz: float = 100.0
-    spin_s: float = 0.0
-    shadow: bool = False
-    shadow_adapt: bool = False
-    engage_stream_s: float = 1.0
-    takeoff_alt_m: float = 1.0
-    recorder_dir: str = "runs/daemon"
-    recorder_rotate_bytes: int = 256 * 1024 * 1024
-    recorder_flush_interval_s: float = 0.25
-    recorder_queue: int = 4096
-    socket_unix: str | None = None
-    socket_tcp_port: int | None = None
-    checkpoint_path: str | None = None
-    checkpoint_interval_s: float = 1.0
-    watchdog: bool = True
+    rate_hz: float = setting(Num(20, 250, unit="Hz", doc="the control loop"), 100.0, key="loop.rate_hz")
+    spin_s: float = setting(Num(0.0, 0.002, unit="s"), 0.0, key="loop.spin_s")
+    shadow: bool = False  # mode.kind: shadow
+    shadow_adapt: bool = setting(Flag(), False, key="mode.shadow_adapt")
+    engage_stream_s: float = setting(Num(0.2, 5.0), 1.0, key="engage.stream_s")
+    takeoff_alt_m: float = setting(Num(0.3, 20.0), 1.0, key="engage.takeoff_alt_m")
+    recorder_dir: str = setting(Text(), "runs/daemon", key="recorder.dir")
+    recorder_rotate_bytes: int = ROTATE_MB_DEFAULT * 2**20  # recorder.rotate_mb
+    recorder_flush_interval_s: float = setting(Num(0.01, 1.0), 0.25, key="recorder.flush_interval_s")
+    recorder_queue: int = setting(Num(16, 10**6, integer=True), 4096, key="recorder.queue")
+    socket_unix: str | None = setting(Text(nullable=True), None, key="socket.unix")
+    socket_tcp_port: int | None = setting(PORT, None, key="socket.tcp_port")
+    checkpoint_path: str | None = setting(Text(nullable=True), None, key="checkpoint.path")
+    checkpoint_interval_s: float = setting(Num(0.1, 60), 1.0, key="checkpoint.interval_s")
+    watchdog: bool = setting(Flag(), True, key="systemd.watchdog")
     margins: Floors = Floors()
 
     def as_metadata(self) -> dict[str, Any]:
@@ -132,233 +167,103 @@ class DaemonConfig:
         return d
 
 
-def _bool(key: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(key, value, "true or false")
-    return value
-
-
-def _str(key: str, value: Any, nullable: bool = False) -> str | None:
-    if value is None and nullable:
-        return None
-    if not isinstance(value, str) or not value:
-        raise ConfigError(key, value, "a non-empty string" + (" or null" if nullable else ""))
-    return value
-
-
-def _port(key: str, value: Any, nullable: bool = False) -> int | None:
-    if value is None and nullable:
-        return None
-    return require_int(key, value, 0, 65535)
-
-
-def _url(key: str, value: Any) -> str:
-    value = _str(key, value)
-    try:
-        parse_endpoint(value)
-    except ValueError as exc:
-        raise ConfigError(key, value, str(exc).split(": ", 1)[-1]) from None
-    return value
-
-
-def _section(d: Mapping, name: str, keys: tuple[str, ...]) -> Mapping:
-    raw = d.get(name, {}) or {}
-    return require_mapping(name, raw, keys)
-
-
-def _param_rule(key: str, v: Any) -> tuple:
+def _param_rule(r: Reader, name: str, v: Any) -> tuple:
     if isinstance(v, Mapping) and len(v) == 1:
         (kind, arg), = v.items()
+        key = f"{name}.{kind}"
         if kind == "eq":
-            return ("eq", require_range(f"{key}.eq", arg))
+            return ("eq", r.check(key, Num(), arg))
         if kind == "bits":
-            return ("bits", require_int(f"{key}.bits", arg, 0, 2**31))
+            return ("bits", r.check(key, Num(0, 2**31, integer=True), arg))
         if kind == "in" and isinstance(arg, list) and arg:
-            return ("in", tuple(require_range(f"{key}.in", a) for a in arg))
+            return ("in", tuple(r.check(key, Num(), a) for a in arg))
         if kind == "range" and isinstance(arg, list) and len(arg) == 2:
-            lo, hi = (require_range(f"{key}.range", a) for a in arg)
+            lo, hi = (r.check(key, Num(), a) for a in arg)
             return ("range", lo, hi)
-    raise ConfigError(key, v, "one of {eq: N}, {bits: MASK}, {in: [..]}, {range: [lo, hi]}")
+    raise r.fail(name, v, "allowed one of {eq: N}, {bits: MASK}, {in: [..]}, {range: [lo, hi]}")
 
 
-def parse_daemon_config(raw: Any, path: pathlib.Path) -> DaemonConfig:
-    d = require_mapping(
-        "", raw if raw is not None else {},
-        ("controller", "link", "vo", "loop", "failsafe", "preflight", "recorder", "socket", "checkpoint",
-         "mode", "engage", "systemd", "margins"),
-    )
-    ctrl_rel = _str("controller", require_key("", d, "controller"))
-    ctrl_path = (path.parent / ctrl_rel).resolve()
-    controller = load_controller_config(ctrl_path)
-    if controller.output.thrust_unit != "normalized":
-        raise ConfigError("controller", ctrl_rel, f"a controller file with output.thrust_unit: normalized "
-                          f"(PX4 takes normalized thrust); {ctrl_path.name} has {controller.output.thrust_unit}")
+def _link(r: Reader) -> LinkConfig:
+    origin = r.sub("origin")
+    lat_lon_alt = tuple(origin.get(k, spec, d) for (k, spec), d in zip(ORIGIN.items(), default_of(LinkConfig, "origin_lat_lon_alt")))
+    origin.done()
+    return r.read(LinkConfig, origin_lat_lon_alt=lat_lon_alt)
 
-    s = _section(d, "link", ("url", "sysid", "compid", "target_sysid", "target_compid", "odometry_rate_hz", "origin"))
-    origin = require_mapping("link.origin", s.get("origin", {}) or {}, ("lat_deg", "lon_deg", "alt_m"))
-    link = LinkConfig(
-        url=_url("link.url", require_key("link", s, "url")),
-        sysid=require_int("link.sysid", s.get("sysid", 1), 1, 255),
-        compid=require_int("link.compid", s.get("compid", 191), 1, 255),
-        target_sysid=require_int("link.target_sysid", s.get("target_sysid", 1), 1, 255),
-        target_compid=require_int("link.target_compid", s.get("target_compid", 1), 1, 255),
-        odometry_rate_hz=require_range("link.odometry_rate_hz", s.get("odometry_rate_hz", 40.0), 10.0, 100.0),
-        origin_lat_lon_alt=(
-            require_range("link.origin.lat_deg", origin.get("lat_deg", 47.397742), -90, 90),
-            require_range("link.origin.lon_deg", origin.get("lon_deg", 8.545594), -180, 180),
-            require_range("link.origin.alt_m", origin.get("alt_m", 488.0), -500, 9000),
-        ),
-    )
 
-    s = _section(d, "vo", ("source", "udp", "mavlink", "replay", "mount", "gate", "yaw_align"))
-    udp = require_mapping("vo.udp", s.get("udp", {}) or {}, ("host", "port", "clock"))
-    mavl = require_mapping("vo.mavlink", s.get("mavlink", {}) or {}, ("url", "sysid", "compid", "timesync_hz"))
-    rep = require_mapping("vo.replay", s.get("replay", {}) or {}, ("path",))
-    mount = require_mapping("vo.mount", s.get("mount", {}) or {}, ("rpy_deg", "t_m"))
-    gate = require_mapping("vo.gate", s.get("gate", {}) or {}, ("max_jump_m", "max_speed_m_s"))
-    source = require_choice("vo.source", s.get("source", "udp"), ("udp", "mavlink", "replay"))
-    replay_path = _str("vo.replay.path", rep.get("path"), nullable=True)
-    if source == "replay" and replay_path is None:
-        raise ConfigError("vo.replay.path", None, "a path to an MCAP file (vo.source is replay)")
-    mav_url = mavl.get("url")
-    vo = VoConfig(
-        source=source,
-        udp_host=_str("vo.udp.host", udp.get("host", "127.0.0.1")),
-        udp_port=_port("vo.udp.port", udp.get("port", 14660)),
-        mavlink_url=None if mav_url is None else _url("vo.mavlink.url", mav_url),
-        replay_path=replay_path,
-        mount_rpy_deg=require_vector("vo.mount.rpy_deg", mount.get("rpy_deg", [0, 0, 0]),
-                                     check=lambda k, x: require_range(k, x, -180, 180)),
-        mount_t_m=require_vector("vo.mount.t_m", mount.get("t_m", [0, 0, 0]),
-                                 check=lambda k, x: require_range(k, x, -1, 1)),
-        max_jump_m=require_range("vo.gate.max_jump_m", gate.get("max_jump_m", 0.3), 0.01, 10, lo_open=False),
-        max_speed_m_s=require_range("vo.gate.max_speed_m_s", gate.get("max_speed_m_s", 10.0), 0.1, 50),
-        udp_clock=require_choice("vo.udp.clock", udp.get("clock", "monotonic"), ("monotonic", "sender")),
-        mavlink_sysid=None if mavl.get("sysid") is None else require_int("vo.mavlink.sysid", mavl["sysid"], 1, 255),
-        mavlink_compid=require_int("vo.mavlink.compid", mavl.get("compid", 197), 1, 255),
-        timesync_hz=require_range("vo.mavlink.timesync_hz", mavl.get("timesync_hz", 10.0), 0.0, 50.0),
-        yaw_align=require_choice("vo.yaw_align", s.get("yaw_align", "auto"), ("auto", "always", "never")),
-    )
+def _vo(r: Reader) -> VoConfig:
+    vo = r.read(VoConfig)
+    if vo.source == "replay" and vo.replay_path is None:
+        raise ConfigError("vo.replay.path", None, "a path to an MCAP file (vo.source is replay)", r.source)
+    return vo
 
-    s = _section(d, "loop", ("rate_hz", "spin_s"))
-    rate_hz = require_range("loop.rate_hz", s.get("rate_hz", 100.0), 20.0, 250.0)
-    spin_s = require_range("loop.spin_s", s.get("spin_s", 0.0), 0.0, 0.002)
 
-    s = _section(d, "failsafe", ("vo_stale_s", "vo_grace_s", "vo_action", "nan_action", "geofence", "geofence_action",
-                                 "thrust_max_norm", "tilt_max_deg", "heartbeat_timeout_s"))
-    actions = ("land", "none")
-    fence = s.get("geofence")
+def _failsafe(r: Reader) -> FailsafeConfig:
     fmin = fmax = None
-    if fence is not None:
-        fence = require_mapping("failsafe.geofence", fence, ("min_enu_m", "max_enu_m"))
-        fmin = require_vector("failsafe.geofence.min_enu_m", require_key("failsafe.geofence", fence, "min_enu_m"))
-        fmax = require_vector("failsafe.geofence.max_enu_m", require_key("failsafe.geofence", fence, "max_enu_m"))
+    if r.has("geofence"):
+        fence = r.sub("geofence")
+        fmin, fmax = (fence.get(k, Vec(broadcast=True)) for k in ("min_enu_m", "max_enu_m"))
+        fence.done()
         for i in range(3):
             if fmin[i] >= fmax[i]:
-                raise ConfigError(f"failsafe.geofence.min_enu_m[{i}]", fmin[i], f"< max_enu_m[{i}] = {fmax[i]}")
-    failsafe = FailsafeConfig(
-        vo_stale_s=require_range("failsafe.vo_stale_s", s.get("vo_stale_s", 0.2), 0.01, 1.0),
-        vo_grace_s=require_range("failsafe.vo_grace_s", s.get("vo_grace_s", 0.5), 0.0, 5.0),
-        vo_action=require_choice("failsafe.vo_action", s.get("vo_action", "land"), actions),
-        nan_action=require_choice("failsafe.nan_action", s.get("nan_action", "land"), actions),
-        geofence_action=require_choice("failsafe.geofence_action", s.get("geofence_action", "land"), actions),
-        geofence_min_m=fmin,
-        geofence_max_m=fmax,
-        thrust_max_norm=require_range("failsafe.thrust_max_norm", s.get("thrust_max_norm", 0.9), 0.1, 1.0),
-        tilt_max_deg=require_range("failsafe.tilt_max_deg", s.get("tilt_max_deg", 35.0), 5.0, 60.0),
-        heartbeat_timeout_s=require_range("failsafe.heartbeat_timeout_s", s.get("heartbeat_timeout_s", 3.0), 0.5, 30),
-    )
+                raise fence.fail(f"min_enu_m[{i}]", fmin[i], f"allowed < max_enu_m[{i}] = {fmax[i]}")
+    else:
+        r.raw("geofence", None)
+    return r.read(FailsafeConfig, geofence_min_m=fmin, geofence_max_m=fmax)
 
-    s = _section(d, "preflight", ("override", "params", "yaw_tolerance_deg", "min_vo_rate_hz", "min_link_rate_hz",
-                                  "max_link_loss_pct"))
+
+def _preflight(r: Reader) -> PreflightConfig:
     rules = dict(DEFAULT_PARAM_RULES)
-    for name, rule in (require_mapping("preflight.params", s.get("params", {}) or {},
-                                       tuple(s.get("params", {}) or {})).items()):
+    params = r.sub("params")
+    for name, rule in params.data.items():
+        params.used.add(name)
         if rule is None:  # null removes a default rule (e.g. a parameter this autopilot lacks)
             rules.pop(str(name), None)
         else:
-            rules[str(name)] = _param_rule(f"preflight.params.{name}", rule)
-    preflight = PreflightConfig(
-        override=_bool("preflight.override", s.get("override", False)),
-        params=rules,
-        yaw_tolerance_deg=require_range("preflight.yaw_tolerance_deg", s.get("yaw_tolerance_deg", 5.0), 0.5, 45),
-        min_vo_rate_hz=require_range("preflight.min_vo_rate_hz", s.get("min_vo_rate_hz", 30.0), 1, 1000),
-        min_link_rate_hz=require_range("preflight.min_link_rate_hz", s.get("min_link_rate_hz", 10.0), 0, 10000),
-        max_link_loss_pct=require_range("preflight.max_link_loss_pct", s.get("max_link_loss_pct", 5.0), 0, 100),
-    )
+            rules[str(name)] = _param_rule(params, str(name), rule)
+    return r.read(PreflightConfig, params=rules)
 
-    s = _section(d, "margins", ("phase_min_deg", "gain_min_db", "inner_lag_s", "vo_latency_s", "motor_lag_s"))
-    margins = Floors(
-        phase_min_deg=require_range("margins.phase_min_deg", s.get("phase_min_deg", 45.0), 0.0, 90.0),
-        gain_min_db=require_range("margins.gain_min_db", s.get("gain_min_db", 6.0), 0.0, 40.0),
-        conditions=Conditions(
-            inner_lag_s=require_range("margins.inner_lag_s", s.get("inner_lag_s", 0.15), 0.0, 2.0),
-            vo_latency_s=require_range("margins.vo_latency_s", s.get("vo_latency_s", 0.05), 0.0, 1.0),
-            motor_lag_s=require_range("margins.motor_lag_s", s.get("motor_lag_s", 0.03), 0.0, 1.0),
-            period_s=1.0 / rate_hz,
-        ),
-    )
 
-    rec = _section(d, "recorder", ("dir", "rotate_mb", "flush_interval_s", "queue"))
-    sock = _section(d, "socket", ("unix", "tcp_port"))
-    ckpt = _section(d, "checkpoint", ("path", "interval_s"))
-    eng = _section(d, "engage", ("stream_s", "takeoff_alt_m"))
-    sysd = _section(d, "systemd", ("watchdog",))
-    mode = d.get("mode", "normal")
-    mode = mode if isinstance(mode, Mapping) else {"kind": mode}
-    mode = require_mapping("mode", mode, ("kind", "shadow_adapt"))
-    rec_dir = pathlib.Path(_str("recorder.dir", rec.get("dir", "runs/daemon")))
-    unix = _str("socket.unix", sock.get("unix"), nullable=True)
-    tcp = _port("socket.tcp_port", sock.get("tcp_port"), nullable=True)
-    if unix is None and tcp is None:
-        raise ConfigError("socket", dict(sock), "socket.unix (a path) or socket.tcp_port (loopback), or both")
-    ck = _str("checkpoint.path", ckpt.get("path"), nullable=True)
-    return DaemonConfig(
-        source=str(path),
-        controller_path=str(ctrl_path),
-        controller=controller,
-        link=link,
-        vo=vo,
-        failsafe=failsafe,
-        preflight=preflight,
-        rate_hz=rate_hz,
-        spin_s=spin_s,
-        shadow=require_choice("mode.kind", mode.get("kind", "normal"), ("normal", "shadow")) == "shadow",
-        shadow_adapt=_bool("mode.shadow_adapt", mode.get("shadow_adapt", False)),
-        engage_stream_s=require_range("engage.stream_s", eng.get("stream_s", 1.0), 0.2, 5.0),
-        takeoff_alt_m=require_range("engage.takeoff_alt_m", eng.get("takeoff_alt_m", 1.0), 0.3, 20.0),
-        recorder_dir=str(rec_dir),
-        recorder_rotate_bytes=int(require_range("recorder.rotate_mb", rec.get("rotate_mb", 256), 0.0625, 65536) * 2**20),
-        recorder_flush_interval_s=require_range("recorder.flush_interval_s", rec.get("flush_interval_s", 0.25), 0.01, 1.0),
-        recorder_queue=require_int("recorder.queue", rec.get("queue", 4096), 16, 10**6),
-        socket_unix=unix,
-        socket_tcp_port=tcp,
-        checkpoint_path=ck,
-        checkpoint_interval_s=require_range("checkpoint.interval_s", ckpt.get("interval_s", 1.0), 0.1, 60),
-        watchdog=_bool("systemd.watchdog", sysd.get("watchdog", True)),
-        margins=margins,
-    )
+def _margins(r: Reader, rate_hz: float) -> Floors:
+    base = Floors()
+    floors = {k: r.get(k, spec, getattr(base, k)) for k, spec in MARGIN_FLOORS.items()}
+    cond = {k: r.get(k, spec, getattr(base.conditions, k)) for k, spec in MARGIN_CONDITIONS.items()}
+    r.done()
+    return Floors(**floors, conditions=Conditions(**cond, period_s=1.0 / rate_hz))
+
+
+def parse_daemon_config(raw: Any, path: pathlib.Path) -> DaemonConfig:
+    """Validate a parsed daemon file (``path``: where it is; the controller file is relative to it)."""
+    source = str(path)
+    if isinstance(raw, Mapping) and "mode" in raw and not isinstance(raw["mode"], Mapping):
+        raw = {**raw, "mode": {"kind": raw["mode"]}}  # ``mode: shadow`` is short for ``mode: {kind: shadow}``
+    r = Reader(raw, source)
+    ctrl_rel = r.get("controller", Text())
+    ctrl_path = (path.parent / ctrl_rel).resolve()
+    controller = load_controller_config(ctrl_path)
+    if controller.output.thrust_unit != "normalized":
+        raise r.fail("controller", ctrl_rel, f"allowed a controller file with output.thrust_unit: normalized "
+                     f"(PX4 takes normalized thrust); {ctrl_path.name} has {controller.output.thrust_unit}")
+    link, vo, failsafe, preflight = _link(r.sub("link")), _vo(r.sub("vo")), _failsafe(r.sub("failsafe")), \
+        _preflight(r.sub("preflight"))
+    rec = r.sub("recorder")
+    rotate = rec.get("rotate_mb", ROTATE_MB, ROTATE_MB_DEFAULT)
+    shadow = r.sub("mode").get("kind", MODE_KIND, "normal") == "shadow"
+    values = r.fields(DaemonConfig, source=source, controller_path=str(ctrl_path), controller=controller, link=link,
+                      vo=vo, failsafe=failsafe, preflight=preflight, shadow=shadow,
+                      recorder_rotate_bytes=int(rotate * 2**20), margins=None)
+    values["margins"] = _margins(r.sub("margins"), values["rate_hz"])
+    if values["socket_unix"] is None and values["socket_tcp_port"] is None:
+        sock = r.sub("socket")
+        raise ConfigError("socket", dict(sock.data), "socket.unix (a path) or socket.tcp_port (loopback), or both", source)
+    r.done()
+    return DaemonConfig(**values)
 
 
 def load_daemon_config(path: str | pathlib.Path, overrides: Mapping[str, Any] | None = None) -> DaemonConfig:
     """Load and validate a daemon file. ``overrides``: dotted keys -> values (``{"link.url": ...}``),
     applied before validation (the CLI's ``--set KEY=VALUE``)."""
     path = pathlib.Path(path)
-    raw = load_yaml(path)
-    if overrides:
-        raw = dict(raw or {})
-        for dotted, value in overrides.items():
-            node = raw
-            parts = dotted.split(".")
-            for p in parts[:-1]:
-                child = node.get(p)
-                child = dict(child) if isinstance(child, Mapping) else {}
-                node[p] = child
-                node = child
-            node[parts[-1]] = value
     try:
-        return parse_daemon_config(raw, path)
+        return parse_daemon_config(set_dotted(load_yaml(path), overrides), path)
     except ConfigError as exc:
-        if exc.source is None:
-            raise ConfigError(exc.key, exc.value, exc.allowed, str(path)) from None
-        raise
+        raise exc.at(str(path)) from None

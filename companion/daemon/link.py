@@ -36,7 +36,9 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")  # ODOMETRY (id 331) exists only in MAVLink 2
 from pymavlink import mavutil  # noqa: E402
 
+from companion.daemon.config import LinkConfig  # noqa: E402 (defaults and limits declared once, there)
 from companion.frames import enu_to_ned, flu_to_frd, q_ned_frd_from_q_enu_flu, quat_to_rot  # noqa: E402
+from companion.validate import default_of, spec_of  # noqa: E402
 
 mav = mavutil.mavlink
 
@@ -145,17 +147,16 @@ class Link:
         self,
         url: str,
         *,
-        sysid: int = 1,
-        compid: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER,
-        target_sysid: int = 1,
-        target_compid: int = 1,
-        odometry_rate_hz: float = 40.0,
-        origin_lat_lon_alt: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
+        sysid: int = default_of(LinkConfig, "sysid"),
+        compid: int = default_of(LinkConfig, "compid"),
+        target_sysid: int = default_of(LinkConfig, "target_sysid"),
+        target_compid: int = default_of(LinkConfig, "target_compid"),
+        odometry_rate_hz: float = default_of(LinkConfig, "odometry_rate_hz"),
+        origin_lat_lon_alt: tuple[float, float, float] = default_of(LinkConfig, "origin_lat_lon_alt"),
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         device, baud = parse_endpoint(url)
-        if not 1.0 <= odometry_rate_hz <= 100.0:
-            raise ValueError(f"link.odometry_rate_hz: {odometry_rate_hz} outside [1, 100] Hz (EKF2 wants 30-50)")
+        spec_of(LinkConfig, "odometry_rate_hz").check("link.odometry_rate_hz", odometry_rate_hz)  # the config's range
         kw = {"baud": baud} if baud else {}
         self.conn = mavutil.mavlink_connection(device, source_system=sysid, source_component=compid,
                                                dialect="common", autoreconnect=True, **kw)

@@ -24,8 +24,10 @@ from typing import Awaitable, Callable
 import numpy as np
 
 from companion.control.cascade import AttitudeTarget, PositionCascade, Reference
+from companion.daemon.config import DaemonConfig
 from companion.daemon.estimate import EstimateState
 from companion.frames import euler_from_quat, q_ned_frd_from_q_enu_flu, quat_from_euler, quat_mul
+from companion.validate import spec_of
 
 
 @dataclass(frozen=True)
@@ -128,8 +130,7 @@ class FixedRateScheduler:
         sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
         spin_s: float = 0.0,
     ) -> None:
-        if not 1.0 <= rate_hz <= 1000.0:
-            raise ValueError(f"loop.rate_hz: {rate_hz} outside [1, 1000] Hz")
+        spec_of(DaemonConfig, "rate_hz").check("loop.rate_hz", rate_hz)  # the config's range, declared once
         self.period_ns = int(round(1e9 / rate_hz))
         self.step = step
         self.clock_ns = clock_ns

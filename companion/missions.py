@@ -44,9 +44,9 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
 from companion import trajectory
+from companion.validate import FILE, ConfigError, Num, Reader, read_file, setting
 
 #: The heading every leg flies unless it says otherwise: north (pi/2 from east), which is where
 #: the vehicle faces when the VO starts (the daemon reads the VIO world's x-forward as north,
@@ -54,14 +54,17 @@ from companion import trajectory
 DEFAULT_YAW_ENU_RAD = math.pi / 2
 
 
-class MissionError(ValueError):
-    """A mission that cannot be flown; the message names the file, key, value and the rule."""
+#: A mission that cannot be flown: the one ``ConfigError`` (file, key, value, rule), by its old name.
+MissionError = ConfigError
+
+_RAMP = Num(0.5, 60.0, unit="s")
+_DURATION = Num(0.0, 3600.0, lo_open=True, unit="s")
 
 
 @dataclass(frozen=True)
 class Takeoff:
-    ramp_s: float = 4.0
-    settle_s: float = 3.0
+    ramp_s: float = setting(_RAMP, 4.0)
+    settle_s: float = setting(Num(0.0, 60.0, unit="s"), 3.0)
 
 
 @dataclass(frozen=True)
@@ -75,12 +78,12 @@ class Leg:
 
 @dataclass(frozen=True)
 class Limits:
-    max_error_m: float = 0.5
-    error_grace_s: float = 1.0
-    max_altitude_m: float = 4.0
-    max_horizontal_m: float = 5.0
-    max_speed_m_s: float = 2.5
-    max_step_m: float = 1.0
+    max_error_m: float = setting(Num(0.0, 10.0, lo_open=True, unit="m"), 0.5)
+    error_grace_s: float = setting(Num(0.0, 30.0, unit="s"), 1.0)
+    max_altitude_m: float = setting(Num(0.3, 100.0, unit="m"), 4.0)
+    max_horizontal_m: float = setting(Num(0.1, 1000.0, unit="m"), 5.0)
+    max_speed_m_s: float = setting(Num(0.0, 20.0, lo_open=True, unit="m/s"), 2.5)
+    max_step_m: float = setting(Num(0.0, 100.0, unit="m"), 1.0)
 
 
 @dataclass(frozen=True)
@@ -108,94 +111,43 @@ class Mission:
         }
 
 
-class _Reader:
-    """Reads one mapping of the mission, remembering the key path for error messages."""
-
-    def __init__(self, data: Any, where: str, source: str):
-        if not isinstance(data, Mapping):
-            raise MissionError(f"{source}: {where or 'the file'} must be a mapping, got {type(data).__name__}")
-        self.data, self.where, self.source = data, where, source
-        self.used: set[str] = set()
-
-    def path(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
-
-    def err(self, key: str, value: Any, rule: str) -> MissionError:
-        return MissionError(f"{self.source}: {self.path(key)} = {value!r}: {rule}")
-
-    def raw(self, key: str, default: Any = None) -> Any:
-        self.used.add(key)
-        return self.data.get(key, default)
-
-    def num(self, key: str, default: float | None, lo: float, hi: float, lo_open: bool = False) -> float:
-        value = self.raw(key, default)
-        if value is None:
-            raise MissionError(f"{self.source}: {self.path(key)} is required (a number in [{lo}, {hi}])")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.err(key, value, f"must be a finite number in {'(' if lo_open else '['}{lo}, {hi}]")
-        if value < lo or value > hi or (lo_open and value == lo):
-            raise self.err(key, value, f"must be in {'(' if lo_open else '['}{lo}, {hi}]")
-        return float(value)
-
-    def done(self) -> None:
-        extra = sorted(set(self.data) - self.used)
-        if extra:
-            raise MissionError(f"{self.source}: unknown key {self.path(extra[0])!r} (known here: {sorted(self.used)})")
-
-
-def _leg(data: Any, index: int, source: str, yaw_enu_rad: float) -> Leg:
-    r = _Reader(data, f"legs[{index}]", source)
+def _leg(r: Reader, index: int, yaw_enu_rad: float) -> Leg:
     where = r.path("trajectory")
-    spec = r.raw("trajectory")
+    spec = r.raw("trajectory", None)
     if isinstance(spec, Mapping) and "yaw_enu_rad" not in spec:
         spec = {**spec, "yaw_enu_rad": yaw_enu_rad}
-    try:
-        traj = trajectory.from_spec(spec, where=where)
-    except ValueError as exc:
-        raise MissionError(f"{source}: {exc}") from None
+    traj = trajectory.from_spec(spec, where=where, source=r.source)
     if "takeoff_s" in spec:
-        raise MissionError(f"{source}: {where}.takeoff_s: not allowed in a mission leg (the mission's takeoff ramps)")
-    duration = r.raw("duration_s")
+        raise ConfigError(f"{where}.takeoff_s", spec["takeoff_s"], source=r.source,
+                          text=f"{where}.takeoff_s: not allowed in a mission leg (the mission's takeoff ramps)")
+    duration = r.raw("duration_s", None)
     if duration is None and spec.get("type") == "jumps":
         duration = traj.duration_s
     if duration is None:
-        raise MissionError(f"{source}: {r.path('duration_s')} is required for a {spec.get('type')!r} leg (seconds, > 0)")
-    duration = r.num("duration_s", duration, 0.0, 3600.0, lo_open=True)
+        raise ConfigError(r.path("duration_s"), None, source=r.source,
+                          text=f"{r.path('duration_s')} is required for a {spec.get('type')!r} leg (seconds, > 0)")
+    duration = r.check("duration_s", _DURATION, duration)
     name = r.raw("name", f"{spec.get('type')}-{index}")
     if not isinstance(name, str) or not name:
-        raise r.err("name", name, "must be a non-empty string")
+        raise r.fail("name", name, "must be a non-empty string")
     r.done()
     return Leg(name=name, duration_s=duration, trajectory=dict(spec))
 
 
 def mission_from_dict(data: Any, source: str = "<mission>") -> Mission:
     """Validate a mission mapping (see the module docstring) and build the `Mission`."""
-    r = _Reader(data, "", source)
-    name = r.raw("name")
+    r = Reader(data, source, "", FILE)
+    name = r.raw("name", None)
     if not isinstance(name, str) or not name:
-        raise r.err("name", name, "required, a non-empty string")
+        raise r.fail("name", name, "required, a non-empty string")
     description = str(r.raw("description", ""))
-    tr = _Reader(r.raw("takeoff", {}) or {}, "takeoff", source)
-    takeoff = Takeoff(
-        ramp_s=tr.num("ramp_s", 4.0, 0.5, 60.0),
-        settle_s=tr.num("settle_s", 3.0, 0.0, 60.0),
-    )
-    tr.done()
-    legs_raw = r.raw("legs")
+    takeoff = r.sub("takeoff").read(Takeoff)
+    legs_raw = r.raw("legs", None)
     if not isinstance(legs_raw, list) or not legs_raw:
-        raise r.err("legs", legs_raw, "required, a non-empty list of legs (each: name, duration_s, trajectory)")
-    yaw = r.num("yaw_enu_rad", DEFAULT_YAW_ENU_RAD, -math.pi, math.pi)
-    legs = tuple(_leg(leg, i, source, yaw) for i, leg in enumerate(legs_raw))
-    lr = _Reader(r.raw("limits", {}) or {}, "limits", source)
-    limits = Limits(
-        max_error_m=lr.num("max_error_m", 0.5, 0.0, 10.0, lo_open=True),
-        error_grace_s=lr.num("error_grace_s", 1.0, 0.0, 30.0),
-        max_altitude_m=lr.num("max_altitude_m", 4.0, 0.3, 100.0),
-        max_horizontal_m=lr.num("max_horizontal_m", 5.0, 0.1, 1000.0),
-        max_speed_m_s=lr.num("max_speed_m_s", 2.5, 0.0, 20.0, lo_open=True),
-        max_step_m=lr.num("max_step_m", 1.0, 0.0, 100.0),
-    )
-    lr.done()
+        raise r.fail("legs", legs_raw, "required, a non-empty list of legs (each: name, duration_s, trajectory)")
+    yaw = r.get("yaw_enu_rad", Num(-math.pi, math.pi, unit="rad"), DEFAULT_YAW_ENU_RAD)
+    legs = tuple(_leg(leg, i, yaw) for i, leg in enumerate(r.items("legs")))
+    limits = r.sub("limits").read(Limits)
     r.done()
     mission = Mission(name=name, description=description, takeoff=takeoff, legs=legs, limits=limits, source=source)
     check_references(mission)
@@ -204,16 +156,7 @@ def mission_from_dict(data: Any, source: str = "<mission>") -> Mission:
 
 def load_mission(path: str | pathlib.Path) -> Mission:
     """Read and validate a mission file; errors name the file and the key."""
-    path = pathlib.Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise MissionError(f"{path}: cannot read the mission file: {exc.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise MissionError(f"{path}: not valid YAML: {exc}") from None
-    return mission_from_dict(data, str(path))
+    return read_file(path, mission_from_dict)
 
 
 def reference_fn(spec: Mapping[str, Any]) -> trajectory.Trajectory:
@@ -234,23 +177,27 @@ def check_references(mission: Mission) -> None:
     lim = mission.limits
     previous_end = None
     for i, leg in enumerate(mission.legs):
-        where = f"{mission.source}: legs[{i}] ({leg.name})"
+        where = f"legs[{i}] ({leg.name})"
+
+        def error(text: str) -> ConfigError:
+            return ConfigError(f"legs[{i}]", leg.name, source=mission.source, text=f"{where}: {text}")
+
         _t, p, v = sample_leg(leg)
         z_max, z_min = float(p[:, 2].max()), float(p[:, 2].min())
         if z_max > lim.max_altitude_m:
-            raise MissionError(f"{where}: the reference climbs to z = {z_max:.2f} m, above limits.max_altitude_m = {lim.max_altitude_m}")
+            raise error(f"the reference climbs to z = {z_max:.2f} m, above limits.max_altitude_m = {lim.max_altitude_m}")
         if z_min < 0.2:
-            raise MissionError(f"{where}: the reference goes down to z = {z_min:.2f} m; legs stay >= 0.2 m (landing is separate)")
+            raise error(f"the reference goes down to z = {z_min:.2f} m; legs stay >= 0.2 m (landing is separate)")
         r_max = float(np.hypot(p[:, 0], p[:, 1]).max())
         if r_max > lim.max_horizontal_m:
-            raise MissionError(f"{where}: the reference goes {r_max:.2f} m from the origin, beyond limits.max_horizontal_m = {lim.max_horizontal_m}")
+            raise error(f"the reference goes {r_max:.2f} m from the origin, beyond limits.max_horizontal_m = {lim.max_horizontal_m}")
         speed = float(np.linalg.norm(v, axis=1).max())
         if speed > lim.max_speed_m_s:
-            raise MissionError(f"{where}: the reference moves at {speed:.2f} m/s, above limits.max_speed_m_s = {lim.max_speed_m_s}")
+            raise error(f"the reference moves at {speed:.2f} m/s, above limits.max_speed_m_s = {lim.max_speed_m_s}")
         steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
         if previous_end is not None:
             steps = np.append(steps, np.linalg.norm(p[0] - previous_end))
         if steps.size and float(steps.max()) > lim.max_step_m:
-            raise MissionError(f"{where}: the reference steps {steps.max():.2f} m at once (from the previous leg or inside a jump), "
+            raise error(f"the reference steps {steps.max():.2f} m at once (from the previous leg or inside a jump), "
                                f"above limits.max_step_m = {lim.max_step_m}")
         previous_end = p[-1]

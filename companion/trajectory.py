@@ -38,6 +38,7 @@ from typing import Any, Mapping, Protocol, Sequence
 import numpy as np
 
 from companion.control.cascade import Reference
+from companion.validate import FILE, REQUIRED, Choice, ConfigError, Num, Reader, Vec, sym
 
 _Z3 = np.zeros(3)
 
@@ -182,93 +183,86 @@ class Takeoff:
 
 
 # ------------------------------------------------------------------------------------ specs
-def _err(where: str, key: str, value: Any, allowed: str) -> ValueError:
-    return ValueError(f"{where}.{key} = {value!r}: {allowed}")
+_YAW = Num(-10, 10, unit="rad")
+_POS = Vec(sym(1e4, unit="m"))
+_LENGTH = Num(0, 100, lo_open=True, unit="m")
+_TIME = Num(0.0, 3600, lo_open=True, unit="s")
 
-
-def _num(spec: Mapping, key: str, where: str, default=None, lo=-math.inf, hi=math.inf, open_lo=False) -> float:
-    v = spec.get(key, default)
-    if v is None:
-        raise _err(where, key, v, "required")
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo or v > hi \
-            or (open_lo and v <= lo):
-        raise _err(where, key, v, f"a number in {'(' if open_lo else '['}{lo}, {hi}]")
-    return float(v)
-
-
-def _vec(spec: Mapping, key: str, where: str, default=None, bound: float = 1e4) -> tuple[float, float, float]:
-    v = spec.get(key, default)
-    if (not isinstance(v, (list, tuple)) or len(v) != 3
-            or not all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) and abs(a) <= bound
-                       for a in v)):
-        raise _err(where, key, v, f"a list of three numbers in [-{bound}, {bound}] m")
-    return (float(v[0]), float(v[1]), float(v[2]))
-
-
-_KEYS = {
-    "setpoint": {"p_enu_m", "yaw_enu_rad"},
-    "jumps": {"points_enu_m", "hold_s", "yaw_enu_rad"},
-    "circle": {"center_enu_m", "radius_m", "period_s", "yaw_enu_rad"},
-    "helix": {"center_enu_m", "radius_m", "period_s", "climb_m", "climb_s", "yaw_enu_rad"},
-    "clelia": {"radius_m", "c", "period_s", "origin_enu_m", "yaw_enu_rad"},
-    "sequence": {"segments"},
+#: Each type's keys: (spec, default), declared once (``points_enu_m`` and ``segments`` are lists,
+#: read below; ``type`` and ``takeoff_s`` are common to all types).
+_KEYS: dict[str, dict[str, tuple[Any, Any]]] = {
+    "setpoint": {"p_enu_m": (_POS, (0.0, 0.0, 1.0)), "yaw_enu_rad": (_YAW, 0.0)},
+    "jumps": {"points_enu_m": (_POS, REQUIRED), "hold_s": (_TIME, 7.0), "yaw_enu_rad": (_YAW, 0.0)},
+    "circle": {"center_enu_m": (_POS, (0.0, 0.0, 1.0)), "radius_m": (_LENGTH, 1.0), "period_s": (_TIME, 10.0),
+               "yaw_enu_rad": (_YAW, 0.0)},
+    "helix": {"center_enu_m": (_POS, (0.0, 0.0, 1.0)), "radius_m": (_LENGTH, 1.0), "period_s": (_TIME, 10.0),
+              "climb_m": (sym(100), 0.0), "climb_s": (_TIME, 30.0), "yaw_enu_rad": (_YAW, 0.0)},
+    "clelia": {"radius_m": (_LENGTH, 2.0), "c": (Num(0.0, 10, lo_open=True), 0.25), "period_s": (_TIME, 20.0),
+               "origin_enu_m": (_POS, (0.0, 0.0, 0.0)), "yaw_enu_rad": (_YAW, 0.0)},
+    "sequence": {"segments": (None, REQUIRED)},
 }
+_COMMON = {"type", "takeoff_s"}
+_TAKEOFF_S = Num(0.0, 600, unit="s")
 
 
 def from_spec(spec: Mapping[str, Any], start_enu_m: Sequence[float] = (0.0, 0.0, 0.0),
-              where: str = "trajectory") -> Trajectory:
+              where: str = "trajectory", source: str | None = None) -> Trajectory:
     """Build a trajectory from a mapping (scenario/mission YAML). ``start_enu_m``: where the
-    vehicle starts (the take-off ramp begins there)."""
+    vehicle starts (the take-off ramp begins there). Errors are ``companion.validate.ConfigError``
+    (a ValueError) naming ``source`` (the file), the key under ``where``, the value and the range."""
     if not isinstance(spec, Mapping):
-        raise ValueError(f"{where} = {spec!r}: must be a mapping with a 'type'")
-    kind = spec.get("type", "setpoint")
-    if kind not in _KEYS:
-        raise _err(where, "type", kind, f"allowed values {sorted(_KEYS)}")
-    extra = set(spec) - _KEYS[kind] - {"type", "takeoff_s"}
+        raise ConfigError(where, spec, source=source, rule="must be a mapping with a 'type'")
+    r = Reader(spec, source, where, FILE)
+    kind = r.get("type", Choice(tuple(sorted(_KEYS))), "setpoint")
+    extra = sorted(set(spec) - set(_KEYS[kind]) - _COMMON)
     if extra:
-        raise ValueError(f"{where}: unknown key {sorted(extra)[0]!r} for type {kind!r} "
-                         f"(known: {sorted(_KEYS[kind] | {'type', 'takeoff_s'})})")
-    yaw = spec.get("yaw_enu_rad", 0.0)
+        known = sorted(set(_KEYS[kind]) | _COMMON)
+        raise ConfigError(r.path(extra[0]), spec[extra[0]], source=source,
+                          text=f"{where}: unknown key {extra[0]!r} for type {kind!r} (known: {known})")
+    v = {k: r.get(k, sp, d) for k, (sp, d) in _KEYS[kind].items() if k not in ("points_enu_m", "segments", "yaw_enu_rad")}
+    yaw = r.get("yaw_enu_rad", _YAW, 0.0) if kind not in ("jumps", "sequence") else None
     traj: Any
     if kind == "setpoint":
-        traj = Setpoint(_vec(spec, "p_enu_m", where, (0.0, 0.0, 1.0)), _num(spec, "yaw_enu_rad", where, 0.0, -10, 10))
+        traj = Setpoint(v["p_enu_m"], yaw)
     elif kind == "jumps":
-        pts = spec.get("points_enu_m")
+        pts = r.raw("points_enu_m", None)
         if not isinstance(pts, list) or not pts:
-            raise _err(where, "points_enu_m", pts, "a non-empty list of [x, y, z]")
-        points = tuple(_vec({"p": p}, "p", f"{where}.points_enu_m[{i}]") for i, p in enumerate(pts))
-        yaws = yaw if isinstance(yaw, list) else [yaw] * len(points)
+            raise r.fail("points_enu_m", pts, "must be a non-empty list of [x, y, z]")
+        points = tuple(r.check(f"points_enu_m[{i}]", _POS, p) for i, p in enumerate(pts))
+        yaws = r.raw("yaw_enu_rad", 0.0)
+        yaws = yaws if isinstance(yaws, list) else [yaws] * len(points)
         if len(yaws) != len(points):
-            raise _err(where, "yaw_enu_rad", yaw, f"one value or {len(points)} values")
-        yaws_t = tuple(_num({"y": y}, "y", f"{where}.yaw_enu_rad[{i}]", None, -10, 10) for i, y in enumerate(yaws))
-        traj = Jumps(points, _num(spec, "hold_s", where, 7.0, 0.0, 3600, open_lo=True), yaws_t)
+            raise r.fail("yaw_enu_rad", r.data["yaw_enu_rad"], f"one value or {len(points)} values")
+        traj = Jumps(points, v["hold_s"], tuple(r.check(f"yaw_enu_rad[{i}]", _YAW, y) for i, y in enumerate(yaws)))
     elif kind in ("circle", "helix"):
-        climb_m = _num(spec, "climb_m", where, 0.0, -100, 100) if kind == "helix" else 0.0
-        traj = Helix(_vec(spec, "center_enu_m", where, (0.0, 0.0, 1.0)), _num(spec, "radius_m", where, 1.0, 0, 100, True),
-                     _num(spec, "period_s", where, 10.0, 0.0, 3600, True), climb_m,
-                     _num(spec, "climb_s", where, 30.0, 0.0, 3600, True) if kind == "helix" else 1.0,
-                     _num(spec, "yaw_enu_rad", where, 0.0, -10, 10))
+        traj = Helix(v["center_enu_m"], v["radius_m"], v["period_s"], v.get("climb_m", 0.0), v.get("climb_s", 1.0), yaw)
     elif kind == "sequence":
-        segs = spec.get("segments")
-        if not isinstance(segs, list) or not segs:
-            raise _err(where, "segments", segs, "a non-empty list of trajectories, each with duration_s")
-        parts = []
-        for i, seg in enumerate(segs):
-            w = f"{where}.segments[{i}]"
-            if not isinstance(seg, Mapping):
-                raise ValueError(f"{w} = {seg!r}: must be a mapping with a 'type' and 'duration_s'")
-            if seg.get("type") in ("sequence", None) or "takeoff_s" in seg:
-                raise ValueError(f"{w}: type = {seg.get('type')!r}: a segment is one of "
-                                 f"{sorted(set(_KEYS) - {'sequence'})}, without takeoff_s")
-            d = _num(seg, "duration_s", w, None, 0.0, 3600, open_lo=True)
-            parts.append((from_spec({k: v for k, v in seg.items() if k != "duration_s"}, start_enu_m, w), d))
-        traj = Sequence(tuple(parts))
+        traj = Sequence(tuple(_segment(item, start_enu_m, source) for item in _segments(r)))
     else:
-        traj = Clelia(_num(spec, "radius_m", where, 2.0, 0.0, 100, True), _num(spec, "c", where, 0.25, 0.0, 10, True),
-                      _num(spec, "period_s", where, 20.0, 0.0, 3600, True),
-                      _vec(spec, "origin_enu_m", where, (0.0, 0.0, 0.0)), _num(spec, "yaw_enu_rad", where, 0.0, -10, 10))
-    takeoff = _num(spec, "takeoff_s", where, 0.0, 0.0, 600)
+        traj = Clelia(v["radius_m"], v["c"], v["period_s"], v["origin_enu_m"], yaw)
+    takeoff = r.get("takeoff_s", _TAKEOFF_S, 0.0)
     if takeoff > 0:
         s = start_enu_m
         traj = Takeoff(traj, (float(s[0]), float(s[1]), float(s[2])), takeoff)
     return traj
+
+
+def _segments(r: Reader) -> list[Reader]:
+    segs = r.raw("segments", None)
+    if not isinstance(segs, list) or not segs:
+        raise r.fail("segments", segs, "must be a non-empty list of trajectories, each with duration_s")
+    for i, seg in enumerate(segs):
+        if not isinstance(seg, Mapping):
+            raise ConfigError(f"{r.path('segments')}[{i}]", seg, source=r.source,
+                              rule="must be a mapping with a 'type' and 'duration_s'")
+    return r.items("segments")
+
+
+def _segment(sr: Reader, start_enu_m: Sequence[float], source: str | None) -> tuple[Any, float]:
+    seg = sr.data
+    if seg.get("type") in ("sequence", None) or "takeoff_s" in seg:
+        raise ConfigError(sr.where, seg, source=source,
+                          text=f"{sr.where}: type = {seg.get('type')!r}: a segment is one of "
+                               f"{sorted(set(_KEYS) - {'sequence'})}, without takeoff_s")
+    d = sr.get("duration_s", _TIME)
+    return from_spec({k: v for k, v in seg.items() if k != "duration_s"}, start_enu_m, sr.where, source), d

@@ -76,17 +76,18 @@ class Wording:
     def verb(self) -> str:
         return "must be" if self.must_be else "allowed"
 
-    def range(self, what: str, range_text: str, integer: bool) -> str:
+    def range(self, range_text: str, integer: bool) -> str:
+        """Out of range: ``allowed range [lo, hi]`` / ``must be a number in [lo, hi]``."""
         if self.must_be:
             return f"must be {'an integer' if integer else 'a number'} in {range_text}"
         return f"allowed {'an integer in' if integer else 'range'} {range_text}"
 
     def number(self, range_text: str, integer: bool, explicit: str | None) -> str:
-        if self.must_be:
-            return self.range("", range_text, integer)
-        if integer:
-            return f"allowed an integer in {range_text}"
-        return f"allowed a finite number" + (f" ({explicit})" if explicit else f" in {range_text}" if range_text != "(-inf, inf)" else "")
+        """Not a (finite) number or not an integer."""
+        if self.must_be or integer:
+            return self.range(range_text, integer)
+        where = f" ({explicit})" if explicit else "" if range_text == "(-inf, inf)" else f" in {range_text}"
+        return "allowed a finite number" + where
 
     def unknown(self, path: str, value: Any, known: Iterable[str]) -> ConfigError:
         known = sorted(str(k) for k in known)
@@ -144,7 +145,7 @@ class Num:
             raise ConfigError(key, value, rule=wording.number(self.range_text(), self.integer, self.allowed))
         if not self.contains(value):
             rule = f"allowed {self.allowed}" if self.allowed and not wording.must_be else \
-                wording.range(key, self.range_text(), self.integer)
+                wording.range(self.range_text(), self.integer)
             raise ConfigError(key, value, rule=rule)
         return int(value) if self.integer else float(value)
 
@@ -224,13 +225,10 @@ class Vec:
         if self.broadcast and isinstance(value, (int, float)) and not isinstance(value, bool):
             value = [value] * self.n
         if not isinstance(value, (list, tuple)) or len(value) != self.n:
-            if not wording.must_be:
-                rule = f"allowed a number or a list of {self.n} numbers" if self.broadcast else \
-                    f"allowed a list of {self.n} numbers"
-            else:
-                words = {3: "three"}.get(self.n, str(self.n))
-                rule = f"must be a list of {words} numbers" + (
-                    "" if self.item.lo is None and self.item.hi is None else f" in {self.item.range_text()}")
+            words = {3: "three"}.get(self.n, str(self.n))
+            bounded = self.item.lo is not None or self.item.hi is not None
+            rule = (f"{wording.verb} a number or a list of {self.n} numbers" if self.broadcast else
+                    f"{wording.verb} a list of {words} numbers" + (f" in {self.item.range_text()}" if bounded else ""))
             raise ConfigError(key, value, rule=rule)
         return tuple(self.item.check(f"{key}[{i}]", x, wording) for i, x in enumerate(value))
 

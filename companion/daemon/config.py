@@ -20,20 +20,8 @@ from typing import Any, Mapping
 
 from companion.config import ControllerConfig, load_controller_config
 from companion.control.margins import Conditions, Floors
-from companion.validate import (
-    Choice,
-    ConfigError,
-    Flag,
-    Num,
-    Reader,
-    Text,
-    Vec,
-    default_of,
-    load_yaml,
-    set_dotted,
-    setting,
-    sym,
-)
+from companion.validate import (Choice, ConfigError, Flag, Num, Reader, Text, Vec, default_of, load_yaml,
+                                 set_dotted, setting, sym)
 
 #: PX4 parameters `companion preflight` checks, with what a vision-only companion set-up needs.
 #: ("bits", mask): all bits of mask set; ("eq", v); ("in", (...)); ("range", lo, hi).

@@ -63,7 +63,6 @@ from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
-import yaml
 
 from companion.config import ControllerConfig, load_controller_config, load_yaml, parse_controller_config
 from companion.control import baselines
@@ -71,6 +70,7 @@ from companion.control.baselines import attitude_target
 from companion.control.cascade import AttitudeNeuralFxSMC, AttitudeTarget, PositionCascade, Reference
 from sitl_mock.world.px4_like import AttitudeGains, AttitudeLoop, HoverThrustParams, PositionControl, RateGains
 from companion.trajectory import from_spec
+from companion.validate import FILE, Flag, Num, Reader, default_of, setting
 from sitl_mock.world.scenario import Scenario, SensorSpec, load_scenario
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
@@ -187,8 +187,8 @@ def read_overrides(controller: str) -> dict[str, Any]:
     p = tuned_path(controller)
     if not p.exists():
         return {}
-    data = yaml.safe_load(p.read_text()) or {}
-    return dict(data.get("overrides", {}))
+    # a tuning record (companion/commands/tune.py writes it): only its ``overrides`` are read here
+    return dict(Reader(load_yaml(p), str(p), "", FILE).sub("overrides").data)
 
 
 def apply_overrides(raw: dict, overrides: dict[str, Any]) -> dict:
@@ -209,10 +209,9 @@ def load_tuned_config(base: str | pathlib.Path = BASE_CONFIG, overrides: dict[st
 
 
 # ------------------------------------------------------------------------- loop settings
-_VO_KEYS = {"rate_hz", "latency_s", "pos_noise_m", "vel_noise_m_s", "phase_s"}
 _GAIN_KEYS = ("att_p", "rate_p", "rate_i", "rate_d")
-_LOOP_KEYS = {"position_rate_hz", "attitude_rate_hz", "record_rate_hz", "hover_thrust_init", "vo", "px4_gains",
-              "px4_rate_int_limit", "merge_plant_steps"}
+_GAIN = Num(0.1, 10.0)
+_RATE = Num(1.0, 10000.0, unit="Hz")
 
 
 @dataclass(frozen=True)
@@ -220,70 +219,37 @@ class VoSettings:
     """The VO the position controller reads (module docstring): sample rate (Hz), latency (s),
     noise standard deviations (m, m/s), time of the first sample (s)."""
 
-    rate_hz: float
-    latency_s: float = 0.0
-    pos_noise_m: float = 0.0
-    vel_noise_m_s: float = 0.0
-    phase_s: float = 0.0
+    rate_hz: float = setting(Num(1.0, 1000.0, unit="Hz"))
+    latency_s: float = setting(Num(0.0, 1.0, unit="s"), 0.0)
+    pos_noise_m: float = setting(Num(0.0, 1.0, unit="m"), 0.0)
+    vel_noise_m_s: float = setting(Num(0.0, 10.0, unit="m/s"), 0.0)
+    phase_s: float = setting(Num(0.0, 1.0, unit="s"), 0.0)
 
 
 @dataclass(frozen=True)
 class LoopSettings:
     """A scenario's ``controller:`` section (module docstring). ``None``: not given."""
 
-    position_rate_hz: float | None = None
-    attitude_rate_hz: float | None = None
-    record_rate_hz: float | None = None
-    hover_thrust_init: float | None = None
+    position_rate_hz: float | None = setting(_RATE, None)
+    attitude_rate_hz: float | None = setting(_RATE, None)
+    record_rate_hz: float | None = setting(Num(0.1, 10000.0, unit="Hz"), None)
+    hover_thrust_init: float | None = setting(Num(0.0, 1e4), None)
     vo: VoSettings | None = None
     px4_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # att_p, rate_p, rate_i, rate_d
-    px4_rate_int_limit: float | None = None
-    merge_plant_steps: bool = False
+    px4_rate_int_limit: float | None = setting(Num(0.0, 1.0), None)
+    merge_plant_steps: bool = setting(Flag(), False)
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> "LoopSettings":
-        data, where = dict(sc.controller or {}), f"{sc.source}: controller"
-
-        def num(d, key, lo, hi, default=None, path=where):
-            v = d.get(key, default)
-            if v is None:
-                return None
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ValueError(f"{path}.{key} = {v!r}: allowed range [{lo}, {hi}]")
-            return float(v)
-
-        def mapping(key, known):
-            d = data.get(key)
-            if not isinstance(d, dict):
-                raise ValueError(f"{where}.{key} = {d!r}: must be a mapping with keys {sorted(known)}")
-            extra = sorted(set(d) - set(known))
-            if extra:
-                raise ValueError(f"{where}: unknown key '{key}.{extra[0]}' (known: {sorted(known)})")
-            return d
-
-        extra = sorted(set(data) - _LOOP_KEYS)
-        if extra:
-            raise ValueError(f"{where}: unknown key {extra[0]!r} (known: {sorted(_LOOP_KEYS)})")
-        vo = None
-        if data.get("vo") is not None:
-            d = mapping("vo", _VO_KEYS)
-            if d.get("rate_hz") is None:
-                raise ValueError(f"{where}.vo.rate_hz = None: required, a rate in [1, 1000] Hz")
-            vo = VoSettings(num(d, "rate_hz", 1.0, 1000.0, path=f"{where}.vo"),
-                            num(d, "latency_s", 0.0, 1.0, 0.0, f"{where}.vo"),
-                            num(d, "pos_noise_m", 0.0, 1.0, 0.0, f"{where}.vo"),
-                            num(d, "vel_noise_m_s", 0.0, 10.0, 0.0, f"{where}.vo"),
-                            num(d, "phase_s", 0.0, 1.0, 0.0, f"{where}.vo"))
-        gains = (1.0, 1.0, 1.0, 1.0)
-        if data.get("px4_gains") is not None:
-            d = mapping("px4_gains", _GAIN_KEYS)
-            gains = tuple(num(d, k, 0.1, 10.0, 1.0, f"{where}.px4_gains") for k in _GAIN_KEYS)
-        merge = data.get("merge_plant_steps", False)
-        if not isinstance(merge, bool):
-            raise ValueError(f"{where}.merge_plant_steps = {merge!r}: must be true or false")
-        return cls(num(data, "position_rate_hz", 1.0, 10000.0), num(data, "attitude_rate_hz", 1.0, 10000.0),
-                   num(data, "record_rate_hz", 0.1, 10000.0), num(data, "hover_thrust_init", 0.0, 1e4),
-                   vo, gains, num(data, "px4_rate_int_limit", 0.0, 1.0), merge)  # type: ignore[arg-type]
+        """Read through ``companion.validate``: errors name the scenario file and ``controller.<key>``."""
+        r = Reader(sc.controller or {}, sc.source, "controller", FILE)
+        vo = r.sub("vo").read(VoSettings) if r.has("vo") else None
+        gains = default_of(cls, "px4_gains")
+        if r.has("px4_gains"):
+            g = r.sub("px4_gains")
+            gains = tuple(g.get(k, _GAIN, d) for k, d in zip(_GAIN_KEYS, gains))
+        r.raw("vo", None), r.raw("px4_gains", None)
+        return r.read(cls, vo=vo, px4_gains=gains)
 
 
 class _VoSampler:

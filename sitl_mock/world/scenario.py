@@ -50,79 +50,37 @@ from typing import Any, Mapping
 import numpy as np
 
 from companion.frames import quat_from_euler, quat_mul, quat_to_rot
+from companion.validate import FILE, REQUIRED, Choice, ConfigError, Num, Reader, Vec, default_of, find_file, read_file, sym
 from sitl_mock.world.plant import NO_WRENCH, Plant, PlantParams, PlantState, Wrench, make_plant
 
 SCENARIO_DIR = pathlib.Path(__file__).resolve().parents[2] / "configs" / "scenarios"
 
 
-class ScenarioError(ValueError):
-    """A scenario is invalid; the message names the file, the key, the value and the range."""
+#: An invalid scenario: the one ``ConfigError`` (file, key, value, range), by its old name.
+ScenarioError = ConfigError
 
 
 # ------------------------------------------------------------------------------------ parsing
-class _Reader:
-    def __init__(self, data: Any, where: str, source: str):
-        if data is None:
-            data = {}
-        if not isinstance(data, Mapping):
-            raise ScenarioError(f"{source}: {where} must be a mapping, got {type(data).__name__}")
-        self.data, self.where, self.source, self.used = dict(data), where, source, set()
-
-    def _key(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
-
-    def err(self, key: str, value: Any, allowed: str) -> ScenarioError:
-        return ScenarioError(f"{self.source}: {self._key(key)} = {value!r}: {allowed}")
-
-    def raw(self, key: str, default: Any = None) -> Any:
-        self.used.add(key)
-        return self.data.get(key, default)
-
-    def num(self, key: str, default: float | None, lo: float = -math.inf, hi: float = math.inf,
-            lo_open: bool = False) -> float:
-        v = self.raw(key, default)
-        if v is None:
-            raise self.err(key, v, "required")
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise self.err(key, v, f"must be a number in {'(' if lo_open else '['}{lo}, {hi}]")
-        if v < lo or v > hi or (lo_open and v <= lo):
-            raise self.err(key, v, f"allowed range {'(' if lo_open else '['}{lo}, {hi}]")
-        return float(v)
-
-    def opt_num(self, key: str, lo: float = -math.inf, hi: float = math.inf) -> float | None:
-        return None if self.data.get(key) is None else self.num(key, None, lo, hi)
-
-    def vec3(self, key: str, default=(0.0, 0.0, 0.0), bound: float = 1e6) -> tuple[float, float, float]:
-        v = self.raw(key, default)
-        if (not isinstance(v, (list, tuple)) or len(v) != 3
-                or not all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a)
-                           and abs(a) <= bound for a in v)):
-            raise self.err(key, v, f"must be a list of three numbers in [-{bound}, {bound}]")
-        return (float(v[0]), float(v[1]), float(v[2]))
-
-    def sub(self, key: str) -> "_Reader":
-        return _Reader(self.raw(key), self._key(key), self.source)
-
-    def items(self, key: str) -> list["_Reader"]:
-        v = self.raw(key, [])
-        if v is None:
-            v = []
-        if not isinstance(v, list):
-            raise self.err(key, v, "must be a list")
-        return [_Reader(item, f"{self._key(key)}[{i}]", self.source) for i, item in enumerate(v)]
-
-    def done(self) -> None:
-        extra = sorted(set(self.data) - self.used)
-        if extra:
-            raise ScenarioError(f"{self.source}: unknown key {self._key(extra[0])!r} (known: {sorted(self.used)})")
+#: The ranges of the scenario's keys, declared once (the defaults are the dataclasses' own).
+_TIME = Num(0.0, None, unit="s")
+_AFTER_START = Num(0.0, None, lo_open=True, unit="s")
+_OFFSET = Vec(sym(2.0, unit="m"))
+_MASS_KG = Num(0.0, 50.0, lo_open=True, unit="kg")
+_SENSOR = {"pos_noise_m": Num(0.0, 10.0), "vel_noise_m_s": Num(0.0, 10.0), "att_noise_rad": Num(0.0, 1.0),
+           "rate_noise_rad_s": Num(0.0, 10.0), "latency_s": Num(0.0, 1.0)}
+_CAMERA = {"rate_hz": Num(0.0, 1000.0, lo_open=True), "pos_noise_m": Num(0.0, 10.0), "latency_s": Num(0.0, 1.0)}
+_GUST = {"amplitude_m_s": (Num(0.0, 60.0), REQUIRED), "duration_s": (Num(0.0, 60.0, lo_open=True), 1.0),
+         "mean_interval_s": (Num(0.0, 3600.0, lo_open=True), 5.0)}
+_SLOSH = {"container_mass_kg": (Num(0.0, 50.0), 0.0), "frequency_hz": (Num(0.0, 50.0, lo_open=True), 2.0),
+          "damping_ratio": (Num(0.0, 2.0), 0.05)}
 
 
-def _window(r: _Reader, duration_s: float) -> tuple[float, float]:
-    start = r.num("attach_s", 0.0, 0.0)
-    release = r.opt_num("release_s", 0.0)
+def _window(r: Reader, duration_s: float) -> tuple[float, float]:
+    start = r.get("attach_s", _TIME, 0.0)
+    release = r.opt("release_s", _TIME)
     stop = math.inf if release is None else release
     if stop <= start:
-        raise r.err("release_s", release, f"must be after attach_s = {start}")
+        raise r.fail("release_s", release, f"must be after attach_s = {start}")
     return start, stop
 
 
@@ -255,119 +213,97 @@ class Scenario:
         """``plant_overrides``: PlantParams values that replace the scenario's ``plant`` keys (an
         airframe from sitl_mock's config); payload ``mass_fraction``s are of the resulting mass."""
         if plant_overrides:
-            if not isinstance(data, Mapping):
-                raise ScenarioError(f"{source}: must be a mapping, got {type(data).__name__}")
-            plant = data.get("plant") or {}
-            if not isinstance(plant, Mapping):
-                raise ScenarioError(f"{source}: plant must be a mapping, got {type(plant).__name__}")
-            data = {**data, "plant": {**plant, **plant_overrides}}
-        r = _Reader(data, "", source)
-        name = r.raw("name")
+            plant = Reader(data, source, "", FILE).raw("plant", None) or {}
+            data = {**data, "plant": {**Reader(plant, source, "plant", FILE).data, **plant_overrides}}
+        r = Reader(data, source, "", FILE)
+        d = lambda name, c=cls: default_of(c, name)  # noqa: E731
+        name = r.raw("name", None)
         if not isinstance(name, str) or not name:
-            raise r.err("name", name, "required, a non-empty string")
+            raise r.fail("name", name, "required, a non-empty string")
         description = str(r.raw("description", ""))
-        duration = r.num("duration_s", 20.0, 0.0, 3600.0, lo_open=True)
-        dt = r.num("dt_s", 1e-3, 0.0, 0.02, lo_open=True)
-        seed = r.raw("seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise r.err("seed", seed, "must be an integer >= 0")
-        start_p = r.vec3("start_enu_m", bound=1e4)
-        start_yaw = r.num("start_yaw_enu_rad", 0.0, -math.pi, math.pi)
+        duration = r.get("duration_s", Num(0.0, 3600.0, lo_open=True), d("duration_s"))
+        dt = r.get("dt_s", Num(0.0, 0.02, lo_open=True), d("dt_s"))
+        seed = r.get("seed", Num(0, None, integer=True), d("seed"))
+        start_p = r.get("start_enu_m", Vec(sym(1e4)), d("start_enu_m"))
+        start_yaw = r.get("start_yaw_enu_rad", Num(-math.pi, math.pi), d("start_yaw_enu_rad"))
 
         pr = r.sub("plant")
-        model = pr.raw("model", "rigid")
-        if model not in ("rigid", "eq13"):
-            raise pr.err("model", model, "allowed values ['eq13', 'rigid']")
+        model = pr.get("model", Choice(("eq13", "rigid")), d("model"))
         known = {f.name for f in fields(PlantParams)}
         overrides = {}
         for key, value in pr.data.items():
-            if key == "model":
-                continue
-            if key not in known:
-                raise ScenarioError(f"{source}: unknown key 'plant.{key}' (known: {sorted(known)})")
-            pr.used.add(key)
-            overrides[key] = tuple(value) if isinstance(value, list) else value
+            if key in known:
+                pr.used.add(key)
+                overrides[key] = tuple(value) if isinstance(value, list) else value
+        pr.done()
         try:
             params = PlantParams(**overrides)
         except (TypeError, ValueError) as exc:
-            raise ScenarioError(f"{source}: {exc}") from None
-        pr.done()
+            raise ConfigError("plant", dict(pr.data), source=source, text=str(exc)) from None
 
-        traj = r.raw("trajectory", {}) or {}
-        ctrl = r.raw("controller", {}) or {}
+        traj = r.raw("trajectory", None) or {}
+        ctrl = r.raw("controller", None) or {}
         for key, value in (("trajectory", traj), ("controller", ctrl)):
             if not isinstance(value, Mapping):
-                raise r.err(key, value, "must be a mapping")
+                raise r.fail(key, value, "must be a mapping")
 
         dr = r.sub("disturbances")
         dj = wind = None
-        if dr.data.get("dj") is not None:
+        if dr.has("dj"):
             jr = dr.sub("dj")
-            ch = jr.raw("channels", [1, 2, 3, 4, 5, 6])
+            ch = jr.raw("channels", list(default_of(DjSpec, "channels")))
             if not isinstance(ch, list) or not ch or not all(isinstance(c, int) and 1 <= c <= 6 for c in ch):
-                raise jr.err("channels", ch, "must be a non-empty list of integers in [1, 6]")
-            dj = DjSpec(jr.num("gain", 1.0, 0.0, 100.0), tuple(sorted(set(ch))))
-            jr.done()
-        else:
-            dr.used.add("dj")
-        if dr.data.get("wind") is not None:
+                raise jr.fail("channels", ch, "must be a non-empty list of integers in [1, 6]")
+            dj = DjSpec(jr.get("gain", Num(0.0, 100.0), default_of(DjSpec, "gain")), tuple(sorted(set(ch))))
+        dr.raw("dj", None)
+        if dr.has("wind"):
             wr = dr.sub("wind")
             gusts = None
-            if wr.data.get("gusts") is not None:
+            if wr.has("gusts"):
                 gr = wr.sub("gusts")
-                gusts = GustSpec(gr.num("amplitude_m_s", None, 0.0, 60.0),
-                                 gr.num("duration_s", 1.0, 0.0, 60.0, lo_open=True),
-                                 gr.num("mean_interval_s", 5.0, 0.0, 3600.0, lo_open=True))
-                gr.done()
-            else:
-                wr.used.add("gusts")
-            mean = wr.vec3("mean_enu_m_s", bound=60.0)
+                gusts = GustSpec(**{k: gr.get(k, spec, default) for k, (spec, default) in _GUST.items()})
+            wr.raw("gusts", None)
+            mean = wr.get("mean_enu_m_s", Vec(sym(60.0)), (0.0, 0.0, 0.0))
             if gusts is not None and math.hypot(*mean) < 1e-9:
-                raise wr.err("mean_enu_m_s", list(mean), "must be non-zero when gusts are given (it sets their side)")
-            start = wr.num("start_s", 0.0, 0.0)
-            stop = wr.opt_num("stop_s", start)
-            wind = WindSpec(mean, wr.num("drag_n_s_m", 0.35, 0.0, 100.0), start,
+                raise wr.fail("mean_enu_m_s", list(mean), "must be non-zero when gusts are given (it sets their side)")
+            start = wr.get("start_s", _TIME, default_of(WindSpec, "start_s"))
+            stop = wr.opt("stop_s", Num(start, None))
+            wind = WindSpec(mean, wr.get("drag_n_s_m", Num(0.0, 100.0), default_of(WindSpec, "drag_n_s_m")), start,
                             math.inf if stop is None else stop, gusts)
-            wr.done()
-        else:
-            dr.used.add("wind")
-        dr.done()
+        dr.raw("wind", None)
 
         payloads = []
         for i, pr_ in enumerate(r.items("payloads")):
             start, stop = _window(pr_, duration)
             payloads.append(PayloadSpec(str(pr_.raw("name", f"payload{i}")), _mass(pr_, params),
-                                        pr_.vec3("offset_flu_m", bound=2.0), start, stop))
+                                        pr_.get("offset_flu_m", _OFFSET, (0.0, 0.0, 0.0)), start, stop))
             pr_.done()
         slosh = []
         for i, sr in enumerate(r.items("slosh")):
             start, stop = _window(sr, duration)
-            slosh.append(SloshSpec(str(sr.raw("name", f"slosh{i}")), _mass(sr, params),
-                                   sr.num("container_mass_kg", 0.0, 0.0, 50.0),
-                                   sr.vec3("offset_flu_m", bound=2.0),
-                                   sr.num("frequency_hz", 2.0, 0.0, 50.0, lo_open=True),
-                                   sr.num("damping_ratio", 0.05, 0.0, 2.0), start, stop))
+            name_i, mass = str(sr.raw("name", f"slosh{i}")), _mass(sr, params)
+            v = {k: sr.get(k, spec, default) for k, (spec, default) in _SLOSH.items()}
+            slosh.append(SloshSpec(name_i, mass, v["container_mass_kg"], sr.get("offset_flu_m", _OFFSET, (0.0, 0.0, 0.0)),
+                                   v["frequency_hz"], v["damping_ratio"], start, stop))
             sr.done()
 
         sn = r.sub("sensor")
-        sensor = SensorSpec(sn.num("pos_noise_m", 0.0, 0.0, 10.0), sn.num("vel_noise_m_s", 0.0, 0.0, 10.0),
-                            sn.num("att_noise_rad", 0.0, 0.0, 1.0), sn.num("rate_noise_rad_s", 0.0, 0.0, 10.0),
-                            sn.num("latency_s", 0.0, 0.0, 1.0))
-        sn.done()
+        sensor = SensorSpec(**{k: sn.get(k, spec, default_of(SensorSpec, k)) for k, spec in _SENSOR.items()})
 
         cr = r.sub("camera")
         drops = []
-        for d in cr.items("dropouts"):
-            drops.append(CameraDropout(d.num("start_s", None, 0.0), d.num("duration_s", None, 0.0, lo_open=True)))
-            d.done()
+        for dd in cr.items("dropouts"):
+            drops.append(CameraDropout(dd.get("start_s", _TIME), dd.get("duration_s", _AFTER_START)))
+            dd.done()
         relocs = []
-        for d in cr.items("relocalisations"):
-            relocs.append(CameraRelocalisation(d.num("t_s", None, 0.0), d.vec3("jump_m", bound=1e3),
-                                               d.num("yaw_jump_rad", 0.0, -math.pi, math.pi)))
-            d.done()
-        camera = CameraSpec(cr.num("rate_hz", 200.0, 0.0, 1000.0, lo_open=True), cr.num("pos_noise_m", 0.0, 0.0, 10.0),
-                            cr.num("latency_s", 0.0, 0.0, 1.0), tuple(drops), tuple(relocs))
-        cr.done()
+        for dd in cr.items("relocalisations"):
+            relocs.append(CameraRelocalisation(dd.get("t_s", _TIME),
+                                               dd.get("jump_m", Vec(sym(1e3)), default_of(CameraRelocalisation, "jump_m")),
+                                               dd.get("yaw_jump_rad", Num(-math.pi, math.pi),
+                                                      default_of(CameraRelocalisation, "yaw_jump_rad"))))
+            dd.done()
+        camera = CameraSpec(**{k: cr.get(k, spec, default_of(CameraSpec, k)) for k, spec in _CAMERA.items()},
+                            dropouts=tuple(drops), relocalisations=tuple(relocs))
         r.done()
         return cls(name, description, duration, dt, int(seed), start_p, start_yaw, model, params, dict(traj), dict(ctrl), dj, wind,
                    tuple(payloads), tuple(slosh), sensor, camera, source)
@@ -385,32 +321,21 @@ class Scenario:
         return SensorModel(self.sensor, np.random.default_rng([self.seed, 2]))
 
 
-def _mass(r: _Reader, params: PlantParams) -> float:
-    has_frac, has_kg = r.data.get("mass_fraction") is not None, r.data.get("mass_kg") is not None
+def _mass(r: Reader, params: PlantParams) -> float:
+    has_frac, has_kg = r.has("mass_fraction"), r.has("mass_kg")
     if has_frac == has_kg:
-        raise r.err("mass_kg", r.data.get("mass_kg"), "give exactly one of mass_kg or mass_fraction")
+        raise r.fail("mass_kg", r.data.get("mass_kg"), "give exactly one of mass_kg or mass_fraction")
+    r.used.update(("mass_kg", "mass_fraction"))
     if has_frac:
-        r.used.add("mass_kg")
-        return r.num("mass_fraction", None, 0.0, 2.0, lo_open=True) * params.mass_kg
-    r.used.add("mass_fraction")
-    return r.num("mass_kg", None, 0.0, 50.0, lo_open=True)
+        return r.get("mass_fraction", Num(0.0, 2.0, lo_open=True)) * params.mass_kg
+    return r.get("mass_kg", _MASS_KG)
 
 
 def load_scenario(path: str | pathlib.Path, plant_overrides: Mapping[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario YAML file. A bare name is looked up in configs/scenarios/.
     ``plant_overrides``: as :meth:`Scenario.from_dict`."""
-    import yaml
-
-    p = pathlib.Path(path)
-    if not p.exists() and not p.suffix:
-        p = SCENARIO_DIR / f"{p.name}.yaml"
-    if not p.exists():
-        raise ScenarioError(f"scenario file {str(path)!r} not found")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{p}: not valid YAML: {exc}") from None
-    return Scenario.from_dict(data, str(p), plant_overrides)
+    return read_file(find_file(path, SCENARIO_DIR, "scenario"),
+                     lambda data, source: Scenario.from_dict(data, source, plant_overrides))
 
 
 # ------------------------------------------------------------------------- disturbance hooks

@@ -4,7 +4,8 @@ Every trajectory is a small frozen object with ``reference(t_s)`` returning
 :class:`companion.control.cascade.Reference` (position m, velocity m/s, acceleration m/s^2,
 ``yaw_enu_rad`` from east, counter-clockwise) and ``duration_s`` (its natural length; after it the
 reference holds still where that applies). Build one from a mission/scenario mapping with
-:func:`from_spec`; unknown keys and bad values raise ``ValueError`` naming key, value and range.
+:func:`from_spec`; unknown keys and bad values raise ``companion.validate.ConfigError`` (a
+ValueError) naming the file (``source``), key, value and range.
 
 Types (``type:`` in the spec):
 

@@ -398,7 +398,7 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
     rec_every = _divider(rate, loop.record_rate_hz or options.record_rate_hz, "record_rate_hz")
 
     plant = sc.make_plant()
-    traj = from_spec(sc.trajectory or {"type": "setpoint"}, tuple(plant.state.p_enu_m))
+    traj = from_spec(sc.trajectory or {"type": "setpoint"}, tuple(plant.state.p_enu_m), source=sc.source)
     sensor = sc.sensor_model()
     sensor_every_step = sc.sensor != SensorSpec()  # its latency buffer needs every state
     vo = None if loop.vo is None else _VoSampler(loop.vo, np.random.default_rng([seed, 3]), plant.state.p_enu_m)

@@ -149,12 +149,20 @@ class VioCamera:
         self._seq += 1
         self._pending.append((t_s + cfg.latency_s, sample))
 
-    def reboot(self, t_s: float, mono_us: int, p_enu, v_enu, q_enu_flu, omega_flu) -> None:
-        """The VIO board restarts: clock from 0, a new world where the camera is now (reset_counter + 1)."""
-        self.clock.reboot(mono_us)
+    def due(self, t_s: float) -> bool:
+        """A sample is due at ``t_s`` (``capture`` would take one)."""
+        return t_s + 1e-9 >= self._next_t
+
+    def relocalise(self, t_s: float, p_enu, v_enu, q_enu_flu, omega_flu) -> None:
+        """Tracking restarts: a new world where the camera is now (reset_counter + 1)."""
         p_c, r_wc, _, _ = self._camera_pose(p_enu, v_enu, q_enu_flu, omega_flu)
         self._rebase(p_c, r_wc)
         self._bump_reset(t_s)
+
+    def reboot(self, t_s: float, mono_us: int, p_enu, v_enu, q_enu_flu, omega_flu) -> None:
+        """The VIO board restarts: clock from 0, a new world where the camera is now (reset_counter + 1)."""
+        self.clock.reboot(mono_us)
+        self.relocalise(t_s, p_enu, v_enu, q_enu_flu, omega_flu)
 
     def _bump_reset(self, t_s: float) -> None:
         self.reset_counter += 1

@@ -75,7 +75,7 @@ class ConfigError(ValueError):
 
 
 @dataclass(frozen=True)
-class LinkConfig:
+class MavlinkInstanceConfig:
     name: str
     listen_port: int
     remote_port: int
@@ -113,8 +113,8 @@ class MockConfig:
     attitude_controller: str = "px4"
     controller_config: str = "configs/sim.yaml"
     host: str = "127.0.0.1"
-    api: LinkConfig = LinkConfig("api", 14580, 14540, "onboard")
-    gcs: LinkConfig = LinkConfig("gcs", 18570, 14550, "normal")
+    api: MavlinkInstanceConfig = MavlinkInstanceConfig("api", 14580, 14540, "onboard")
+    gcs: MavlinkInstanceConfig = MavlinkInstanceConfig("gcs", 18570, 14550, "normal")
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
@@ -187,9 +187,9 @@ def parse_config(data: Mapping[str, Any] | None, source: str = "<dict>") -> Mock
         kw["host"] = str(d["host"])
     links = _mapping(source, "links", d.get("links"), {"api", "gcs"})
     for name in ("api", "gcs"):
-        cur: LinkConfig = getattr(base, name)
+        cur: MavlinkInstanceConfig = getattr(base, name)
         ld = _mapping(source, f"links.{name}", links.get(name), {"listen_port", "remote_port", "mode"})
-        kw[name] = LinkConfig(
+        kw[name] = MavlinkInstanceConfig(
             name,
             _num(source, f"links.{name}.listen_port", ld.get("listen_port", cur.listen_port), 1, 65535, True),
             _num(source, f"links.{name}.remote_port", ld.get("remote_port", cur.remote_port), 1, 65535, True),

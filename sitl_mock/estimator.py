@@ -53,7 +53,7 @@ def rot_z(angle_rad: float) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Estimate:
+class Ekf2Estimate:
     """Estimator output, local frame with ENU axes / FLU body (convert to NED at the edge).
 
     ``p_enu_m`` and ``v_enu_m_s`` are in the estimator's local frame, ``q_enu_flu`` its attitude.
@@ -222,7 +222,7 @@ class Estimator:
 
     # ------------------------------------------------------------------ output
     def update(self, t_s: float, p_enu_m: np.ndarray, v_enu_m_s: np.ndarray, q_enu_flu: np.ndarray,
-               omega_flu_rad_s: np.ndarray) -> Estimate:
+               omega_flu_rad_s: np.ndarray) -> Ekf2Estimate:
         """The estimate at ``t_s`` given the truth now."""
         dt = max(0.0, t_s - self._last_t)
         self._last_t = t_s
@@ -230,7 +230,7 @@ class Estimator:
         q_est = quat_mul(quat_from_euler(0.0, 0.0, d_att), q_enu_flu)
         if self.source == "gps":
             noise = self.rng.normal(0.0, 0.005, 3)
-            return Estimate(t_s, p_enu_m + noise, v_enu_m_s.copy(), q_est, omega_flu_rad_s, True, True,
+            return Ekf2Estimate(t_s, p_enu_m + noise, v_enu_m_s.copy(), q_est, omega_flu_rad_s, True, True,
                             self.origin_set, False, False, 0,
                             ATTITUDE | VEL_HORIZ | VEL_VERT | POS_HORIZ_REL | POS_HORIZ_ABS | POS_VERT_ABS
                             | PRED_POS_HORIZ_REL | PRED_POS_HORIZ_ABS, 0.3, 0.4)
@@ -258,7 +258,7 @@ class Estimator:
         else:
             flags |= CONST_POS_MODE
         eph = 0.05 + (0.0 if ev_fusing else 0.5 * self.drift_m_s2 * since**2) if self._aligned else 1e3
-        return Estimate(t_s, p, v, q_est, omega_flu_rad_s, xy_valid, z_valid, xy_valid and self.origin_set,
+        return Ekf2Estimate(t_s, p, v, q_est, omega_flu_rad_s, xy_valid, z_valid, xy_valid and self.origin_set,
                         ev_fusing, self.yaw_from_vision, self.reset_counter, flags, min(eph, 1e3), 0.1)
 
     def yaw_misalignment_rad(self) -> float:

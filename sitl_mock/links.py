@@ -17,7 +17,7 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl_mock.config import LinkConfig
+from sitl_mock.config import MavlinkInstanceConfig
 
 # message name -> rate (Hz), from mavlink_main.cpp configure_streams_to_default
 ONBOARD_RATES = {
@@ -38,10 +38,13 @@ STREAM_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in ONBOA
 STREAM_BY_ID = {v: k for k, v in STREAM_IDS.items()}
 
 
-class Link(asyncio.DatagramProtocol):
-    """One UDP MAVLink endpoint. ``on_message(link, msg)`` gets every decoded message."""
+class MavlinkInstance(asyncio.DatagramProtocol):
+    """One of PX4's mavlink instances: a UDP MAVLink endpoint with its stream schedule.
 
-    def __init__(self, cfg: LinkConfig, host: str, on_message: Callable, sysid: int = 1, compid: int = 1):
+    ``on_message(link, msg)`` gets every decoded message. (The companion's side of a link is
+    ``companion.daemon.link.Link``.)"""
+
+    def __init__(self, cfg: MavlinkInstanceConfig, host: str, on_message: Callable, sysid: int = 1, compid: int = 1):
         self.cfg = cfg
         self.name = cfg.name
         self.remote = (host, cfg.remote_port)
@@ -115,7 +118,7 @@ class Link(asyncio.DatagramProtocol):
         return out
 
 
-def interval_us(link: Link, msg_id: int) -> float:
+def interval_us(link: MavlinkInstance, msg_id: int) -> float:
     name = STREAM_BY_ID.get(msg_id)
     if name is None:
         return 0.0

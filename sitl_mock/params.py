@@ -117,5 +117,3 @@ class ParamStore:
     def index(self, name: str) -> int:
         return self.names.index(name)
 
-    def as_dict(self) -> dict:
-        return dict(self._values)

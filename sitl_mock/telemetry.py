@@ -15,7 +15,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as m
 
 from companion.frames import enu_to_ned, euler_from_quat, flu_to_frd, q_ned_frd_from_q_enu_flu, quat_to_rot
-from sitl_mock.modes import Nav, custom_mode
+from sitl_mock.nav_states import Nav, custom_mode
 
 EARTH_RADIUS_M = 6371000.0
 # PX4 v1.15.0 official: major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE_OFFICIAL
@@ -36,7 +36,7 @@ def latlon_from_local(lat0_deg: float, lon0_deg: float, north_m: float, east_m: 
 
 
 def heartbeat(mav, v) -> m.MAVLink_message:
-    ap = v.autopilot
+    ap = v.commander
     base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if ap.armed:
         base |= m.MAV_MODE_FLAG_SAFETY_ARMED
@@ -118,7 +118,7 @@ def global_position_int(mav, v):
     n, e, d = enu_to_ned(v.est.p_enu_m)
     lat, lon = latlon_from_local(v.origin[0], v.origin[1], n, e)
     vel = enu_to_ned(v.est.v_enu_m_s)
-    home_z = v.autopilot.home_enu_m[2] if v.autopilot.home_enu_m is not None else 0.0
+    home_z = v.commander.home_enu_m[2] if v.commander.home_enu_m is not None else 0.0
     yaw_ned = float(euler_from_quat(q_ned_frd_from_q_enu_flu(v.est.q_enu_flu))[2])
     return mav.global_position_int_encode(v.t_ms, int(lat * 1e7), int(lon * 1e7), int((v.origin[2] - d) * 1000),
                                           int((v.est.p_enu_m[2] - home_z) * 1000), *[int(a * 100) for a in vel],
@@ -136,7 +136,7 @@ def gps_raw_int(mav, v):
 
 
 def home_position(mav, v):
-    h = v.autopilot.home_enu_m
+    h = v.commander.home_enu_m
     if h is None or not v.est.global_valid:
         return None
     n, e, d = enu_to_ned(h)
@@ -146,7 +146,7 @@ def home_position(mav, v):
 
 
 def sys_status(mav, v):
-    ap = v.autopilot
+    ap = v.commander
     present = (m.MAV_SYS_STATUS_SENSOR_3D_GYRO | m.MAV_SYS_STATUS_SENSOR_3D_ACCEL | m.MAV_SYS_STATUS_SENSOR_3D_MAG
                | m.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | m.MAV_SYS_STATUS_SENSOR_BATTERY
                | m.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | m.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
@@ -154,7 +154,7 @@ def sys_status(mav, v):
     unhealthy = 0
     if v.cfg.position_source == "gps":
         present |= m.MAV_SYS_STATUS_SENSOR_GPS
-    if ap._sticks_ever:
+    if ap.sticks_ever:
         present |= m.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
         if ap.manual_control_lost(v.t_s):
             unhealthy |= m.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
@@ -163,7 +163,7 @@ def sys_status(mav, v):
     health = present & ~unhealthy
     # "Set as enabled if present or unhealthy (required, but missing)"
     enabled = present | unhealthy
-    if v.can_arm_now():
+    if ap.can_arm_now(v.t_s):
         health |= m.MAV_SYS_STATUS_PREARM_CHECK
     b = v.battery
     return mav.sys_status_encode(present, enabled, health, int(v.cpu_load * 1000), int(b.voltage_v * 1000),
@@ -184,7 +184,7 @@ def estimator_status(mav, v):
 
 
 def extended_sys_state(mav, v):
-    ap = v.autopilot
+    ap = v.commander
     if ap.landed:
         state = m.MAV_LANDED_STATE_ON_GROUND
     elif ap.nav == Nav.AUTO_TAKEOFF:

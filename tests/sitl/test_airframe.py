@@ -12,6 +12,7 @@ import pytest
 from sitl_mock.config import ConfigError, load_config, parse_config
 from sitl_mock.world.plant import PlantParams
 from sitl_mock.world.scenario import GustSpec, Scenario, WindDisturbance, WindSpec
+from sitl_mock.control_endpoint import control_request
 from sitl_mock.vehicle import DEFAULT_SCENARIO, Vehicle
 
 
@@ -36,7 +37,7 @@ def test_light_quad_is_the_field_reports_vehicle():
     assert pp.rotor_inertia_kg_m2 == 6e-6  # the airframe's, not the default scenario's 1.2e-5
     # PX4's MPC_THR_HOVER stays at its default: the user has not tuned it (the daemon learns the rest)
     assert v.params["MPC_THR_HOVER"] == 0.5
-    st = v.control_request({"cmd": "status"})
+    st = control_request(v, {"cmd": "status"})
     assert st["airframe"] == "light_quad" and abs(st["hover_thrust_norm"] - hover) < 1e-12 and st["wind"] is None
 
 
@@ -46,7 +47,7 @@ def test_without_an_airframe_the_mock_is_unchanged():
     v = _vehicle(cfg)
     assert v.plant.params == PlantParams(rotor_inertia_kg_m2=1.2e-5)
     assert v.params["MPC_THR_HOVER"] == 0.4  # the plant's hover thrust, as before
-    assert v.control_request({"cmd": "status"})["airframe"] == "scenario"
+    assert control_request(v, {"cmd": "status"})["airframe"] == "scenario"
 
 
 def test_airframe_replaces_the_scenarios_plant_keys_and_payload_fractions_follow():
@@ -109,16 +110,16 @@ def test_set_wind_validates_and_pushes_the_plant():
         ({"force": 1.0}, "set_wind: unknown key 'force'"),
     ]:
         with pytest.raises(ValueError, match=match):
-            v.control_request({"cmd": "set_wind", **req})
-    assert v.control_request({"cmd": "status"})["wind"] is None and not v.wind.hooked
+            control_request(v, {"cmd": "set_wind", **req})
+    assert control_request(v, {"cmd": "status"})["wind"] is None and not v.wind.hooked
 
     plant = v.plant
     g = plant.params.gravity_m_s2
     plant.set_state([0.0, 0.0, 5.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
     f = np.array([0.6, -0.8, 0.0])  # 1 N
-    r = v.control_request({"cmd": "set_wind", "force_enu_n": f.tolist(), "gust_n": 0.5, "seed": 3})
+    r = control_request(v, {"cmd": "set_wind", "force_enu_n": f.tolist(), "gust_n": 0.5, "seed": 3})
     assert r["ok"]
-    w = v.control_request({"cmd": "status"})["wind"]
+    w = control_request(v, {"cmd": "status"})["wind"]
     assert w["force_enu_n"] == f.tolist() and w["gust_n"] == 0.5 and w["since_s"] == v.t_s
     for _ in range(100):  # 0.1 s hovering in the air: the wind accelerates the vehicle by F / m
         plant.step(plant.mass_kg * g, (0.0, 0.0, 0.0), 1e-3)
@@ -134,8 +135,8 @@ def test_set_wind_validates_and_pushes_the_plant():
     assert mags.min() == pytest.approx(1.0) and np.all(mags <= 1.0 + 0.5 * active + 1e-9)
     assert mags[active == 1].max() == pytest.approx(1.5, abs=1e-3) and np.all(mags[active == 0] == pytest.approx(1.0))
     v2 = _vehicle(load_config("light_quad"))
-    v2.control_request({"cmd": "set_wind", "force_enu_n": f.tolist(), "gust_n": 0.5, "seed": 3})
+    control_request(v2, {"cmd": "set_wind", "force_enu_n": f.tolist(), "gust_n": 0.5, "seed": 3})
     assert all(v2.wind.force_at_rest_enu_n(x) == v.wind.force_at_rest_enu_n(x) for x in t[::50])
     # off again
-    assert v.control_request({"cmd": "set_wind", "force_enu_n": [0, 0, 0]})["ok"]
-    assert v.control_request({"cmd": "status"})["wind"] is None and v.wind.force_at_rest_enu_n(v.t_s) == [0.0, 0.0, 0.0]
+    assert control_request(v, {"cmd": "set_wind", "force_enu_n": [0, 0, 0]})["ok"]
+    assert control_request(v, {"cmd": "status"})["wind"] is None and v.wind.force_at_rest_enu_n(v.t_s) == [0.0, 0.0, 0.0]

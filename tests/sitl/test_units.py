@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 
 from companion.frames import euler_from_quat, quat_from_euler
-from sitl_mock.autopilot import MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, Action, Autopilot, Sticks
+from sitl_mock.commander import MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, Commander
 from sitl_mock.camera import CameraFaults, VioCamera
 from sitl_mock.config import CameraConfig, ConfigError, parse_config
 from sitl_mock.estimator import MAV_FRAME_LOCAL_NED, Estimator, VisionSample
-from sitl_mock.modes import Nav, custom_mode
+from sitl_mock.failsafe import Action
+from sitl_mock.flight_modes import FlightModeManager, Sticks
+from sitl_mock.nav_states import Nav, custom_mode
 from sitl_mock.params import ParamError, ParamStore, decode_value, encode_value
 from sitl_mock.world.plant import PlantParams
 from sitl_mock.timesync import Timesync
@@ -104,37 +106,52 @@ def test_vision_time_stamps_matter_and_loss_invalidates_after_noaid_timeout():
     assert e.xy_valid and e.reset_counter == 1  # reset_counter change: re-aligned
 
 
+class _Autopilot:
+    """The commander and the flight modes wired as sitl_mock.vehicle.Vehicle wires them."""
+
+    def __init__(self, params: dict, texts: list):
+        pp = PlantParams()
+        store = ParamStore(params)
+        self.flight_modes = FlightModeManager(store, pp.inertia_kg_m2, pp.max_torque_nm, pp.thrust_n_from_norm)
+        self.commander = Commander(store, lambda sev, text: texts.append(text), on_arm=self.flight_modes.reset)
+
+    def update(self, t_s, est, on_ground):
+        fm = self.flight_modes
+        self.commander.update(t_s, est, on_ground, fm.last_thrust_norm, fm.hover_thrust_norm)
+
+    def control(self, t_s, est, dt_s, run_position):
+        return self.flight_modes.control(t_s, est, dt_s, run_position, self.commander)
+
+
 def _autopilot(**params):
     texts = []
-    pp = PlantParams()
-    ap = Autopilot(ParamStore(params), pp.inertia_kg_m2, pp.max_torque_nm, pp.thrust_n_from_norm,
-                   lambda sev, text: texts.append(text))
-    return ap, texts
+    ap = _Autopilot(params, texts)
+    return ap, ap.commander, texts
 
 
 def test_arming_and_offboard_loss_chain_follow_px4():
     _, est = _estimator()
     e_none = _run(est, 0.0, 0.1, [0, 0, 0], send=False)
-    ap, texts = _autopilot(COM_OBL_RC_ACT=5)
+    ap, cmdr, texts = _autopilot(COM_OBL_RC_ACT=5)
     ap.update(0.0, e_none, True)
-    assert ap.request_arm(0.0, True, False) == MAV_RESULT_TEMPORARILY_REJECTED
+    assert cmdr.request_arm(0.0, True, False) == MAV_RESULT_TEMPORARILY_REJECTED
     assert texts[-1].startswith("Arming denied: no local position")
     e = _run(est, 0.1, 1.0, [0, 0, 0])
     ap.update(1.0, e, True)
-    assert ap.request_arm(1.0, True, False) == MAV_RESULT_TEMPORARILY_REJECTED  # Hold needs global
-    assert ap.request_arm(1.0, True, True) == MAV_RESULT_TEMPORARILY_REJECTED  # external: checks even if forced
-    assert ap.request_mode(1.0, Nav.POSCTL) == MAV_RESULT_ACCEPTED  # any mode while disarmed
-    assert ap.request_arm(1.0, True, False) == MAV_RESULT_TEMPORARILY_REJECTED  # POSCTL needs sticks
+    assert cmdr.request_arm(1.0, True, False) == MAV_RESULT_TEMPORARILY_REJECTED  # Hold needs global
+    assert cmdr.request_arm(1.0, True, True) == MAV_RESULT_TEMPORARILY_REJECTED  # external: checks even if forced
+    assert cmdr.request_mode(1.0, Nav.POSCTL) == MAV_RESULT_ACCEPTED  # any mode while disarmed
+    assert cmdr.request_arm(1.0, True, False) == MAV_RESULT_TEMPORARILY_REJECTED  # POSCTL needs sticks
     assert texts[-1] == "Arming denied: no manual control (Position)"
-    ap.set_sticks(1.0, Sticks(throttle=0.5))
-    assert ap.request_arm(1.0, True, False) == MAV_RESULT_ACCEPTED
-    ap.set_offboard(1.0, kind="attitude", q_d_enu_flu=np.array([1.0, 0, 0, 0]), thrust_norm=0.5)
-    assert ap.request_mode(1.0, Nav.OFFBOARD) == MAV_RESULT_ACCEPTED
+    cmdr.set_sticks(1.0, Sticks(throttle=0.5))
+    assert cmdr.request_arm(1.0, True, False) == MAV_RESULT_ACCEPTED
+    cmdr.set_offboard(1.0, kind="attitude", q_d_enu_flu=np.array([1.0, 0, 0, 0]), thrust_norm=0.5)
+    assert cmdr.request_mode(1.0, Nav.OFFBOARD) == MAV_RESULT_ACCEPTED
     ap.update(1.1, e, False)
-    assert ap.nav == Nav.OFFBOARD
-    ap.set_sticks(2.0, Sticks(throttle=0.5))  # sticks centred: no takeover
+    assert cmdr.nav == Nav.OFFBOARD
+    cmdr.set_sticks(2.0, Sticks(throttle=0.5))  # sticks centred: no takeover
     ap.update(2.2, e, False)  # COM_OF_LOSS_T (1 s) passed: Hold wanted, Hold cannot run -> Land
-    assert ap.failsafe_action == Action.LAND and ap.nav == Nav.AUTO_LAND
+    assert cmdr.failsafe_action == Action.LAND and cmdr.nav == Nav.AUTO_LAND
     assert any("Failsafe" in t for t in texts)
 
 
@@ -188,13 +205,13 @@ def test_camera_as_separate_hardware_own_clock_and_world_heading():
 def test_every_mode_gives_finite_bounded_commands_in_flight(nav):
     _, est = _estimator("gps")
     e = _run(est, 0.0, 0.1, [0.2, 0.0, 0.1])
-    ap, _ = _autopilot()
+    ap, cmdr, _ = _autopilot()
     ap.update(0.0, e, True)
-    assert ap.request_arm(0.0, True, False) == MAV_RESULT_ACCEPTED
-    ap.set_sticks(0.0, Sticks(pitch=0.5, roll=-0.3, throttle=0.7, yaw=0.2))
-    ap.set_offboard(0.0, kind="attitude", q_d_enu_flu=quat_from_euler(0.1, -0.1, 0.5), thrust_norm=0.6)
+    assert cmdr.request_arm(0.0, True, False) == MAV_RESULT_ACCEPTED
+    cmdr.set_sticks(0.0, Sticks(pitch=0.5, roll=-0.3, throttle=0.7, yaw=0.2))
+    cmdr.set_offboard(0.0, kind="attitude", q_d_enu_flu=quat_from_euler(0.1, -0.1, 0.5), thrust_norm=0.6)
     ap.update(0.02, e, False)  # airborne
-    ap.user_mode = ap.nav = nav
+    cmdr.user_mode = cmdr.nav = nav
     for i in range(50):
         out = ap.control(0.02 + i * 0.004, e, 0.004, i % 5 == 0)
         assert np.all(np.isfinite(out.torque_flu_nm)) and math.isfinite(out.thrust_n)

@@ -124,6 +124,6 @@ def missing_requirements(nav: Nav, invalid: frozenset[str]) -> frozenset[str]:
     """Requirements of ``nav`` among the currently ``invalid`` conditions.
 
     As FailsafeBase::modeCanRun (framework.cpp) this ignores manual control and prevent_arming;
-    arming checks add those (see ``Commander``).
+    arming checks add those (``sitl_mock.commander.Commander``).
     """
     return (REQUIREMENTS[nav] - {MANUAL_CTL, PREVENT_ARM}) & invalid

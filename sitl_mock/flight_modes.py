@@ -38,17 +38,6 @@ if TYPE_CHECKING:
     from sitl_mock.commander import Commander
 
 
-@dataclass(frozen=True)
-class Sticks:
-    """MANUAL_CONTROL normalised: ``pitch`` x (+1 forward), ``roll`` y (+1 right), ``throttle``
-    z in [0, 1], ``yaw`` r (+1 clockwise), as PX4's manual_control_setpoint."""
-
-    pitch: float = 0.0
-    roll: float = 0.0
-    throttle: float = 0.5
-    yaw: float = 0.0
-
-
 @dataclass
 class OffboardTarget:
     """Latest offboard setpoint (local frame ENU/FLU). ``kind``: attitude, rates, position, velocity."""
@@ -73,6 +62,17 @@ class ControlOutput:
     thrust_norm: float
     q_d_enu_flu: np.ndarray
     rate_sp_flu_rad_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class Sticks:
+    """MANUAL_CONTROL normalised: ``pitch`` x (+1 forward), ``roll`` y (+1 right), ``throttle``
+    z in [0, 1], ``yaw`` r (+1 clockwise), as PX4's manual_control_setpoint."""
+
+    pitch: float = 0.0
+    roll: float = 0.0
+    throttle: float = 0.5
+    yaw: float = 0.0
 
 
 class FlightModeManager:

@@ -30,40 +30,55 @@ class ParamSpec:
     doc: str
 
 
-SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("COM_DISARM_LAND", float, 2.0, -1.0, 20.0, "auto-disarm delay after landing, s (<=0 off)"),
-    ParamSpec("COM_DISARM_PRFLT", float, 10.0, -1.0, 20.0, "auto-disarm if no take-off after arming, s (<=0 off)"),
-    ParamSpec("COM_OBL_RC_ACT", int, 0, 0, 7, "offboard loss action: 0 Pos,1 Alt,2 Stab,3 RTL,4 Land,5 Hold,6 Term,7 Disarm"),
-    ParamSpec("COM_OF_LOSS_T", float, 1.0, 0.0, 60.0, "offboard setpoint timeout, s"),
-    ParamSpec("COM_POSCTL_NAVL", int, 0, 0, 1, "position loss in POSCTL: 0 Alt/Manual, 1 Land/Descend"),
-    ParamSpec("COM_RC_IN_MODE", int, 3, 0, 8, "manual input: 0 RC only (MANUAL_CONTROL ignored), 1 MAVLink, 2/3 either, 4 none"),
-    ParamSpec("COM_RC_LOSS_T", float, 0.5, 0.0, 35.0, "manual control loss timeout, s"),
-    ParamSpec("COM_RC_OVERRIDE", int, 1, 0, 3, "stick override: bit0 auto modes, bit1 offboard"),
-    ParamSpec("COM_RC_STICK_OV", float, 30.0, 5.0, 80.0, "stick deflection for override, %"),
-    ParamSpec("COM_RCL_EXCEPT", int, 0, 0, 7, "RC loss exceptions: bit0 mission, bit1 hold, bit2 offboard"),
-    ParamSpec("EKF2_BARO_CTRL", int, 1, 0, 1, "barometer height fusion"),
-    ParamSpec("EKF2_EV_CTRL", int, 15, 0, 15, "vision fusion: bit0 hpos, bit1 vpos, bit2 vel, bit3 yaw"),
-    ParamSpec("EKF2_EV_DELAY", float, 0.0, 0.0, 300.0, "vision delay relative to IMU, ms"),
-    ParamSpec("EKF2_EV_QMIN", int, 0, 0, 100, "minimum accepted vision quality"),
-    ParamSpec("EKF2_GPS_CTRL", int, 7, 0, 15, "GNSS fusion: bit0 lon/lat, bit1 alt, bit2 3D vel"),
-    ParamSpec("EKF2_HGT_REF", int, 1, 0, 3, "height reference: 0 baro, 1 GNSS, 2 range, 3 vision"),
-    ParamSpec("EKF2_MAG_DECL", float, 0.0, -180.0, 180.0, "magnetic declination used without GNSS, deg"),
-    ParamSpec("EKF2_NOAID_TOUT", int, 5000000, 500000, 10000000, "max inertial dead-reckoning time, us"),
-    ParamSpec("LNDMC_TRIG_TIME", float, 1.0, 0.1, 10.0, "land detector trigger time, s"),
-    ParamSpec("MIS_TAKEOFF_ALT", float, 2.5, 0.0, 100.0, "take-off altitude above home, m"),
-    ParamSpec("MPC_LAND_SPEED", float, 0.7, 0.6, 5.0, "landing descent speed, m/s"),
-    ParamSpec("MPC_MAN_Y_MAX", float, 150.0, 0.0, 400.0, "max manual yaw rate, deg/s"),
-    ParamSpec("MPC_THR_HOVER", float, 0.5, 0.1, 0.8, "hover thrust, normalised"),
-    ParamSpec("MPC_THR_MIN", float, 0.12, 0.05, 0.5, "min collective thrust in auto modes, normalised"),
-    ParamSpec("MPC_TKO_SPEED", float, 1.5, 1.0, 5.0, "take-off climb rate, m/s"),
-    ParamSpec("MPC_VEL_MANUAL", float, 10.0, 3.0, 20.0, "max horizontal velocity in POSCTL, m/s"),
-    ParamSpec("MPC_XY_VEL_MAX", float, 12.0, 0.0, 20.0, "max horizontal velocity, m/s"),
-    ParamSpec("MPC_Z_VEL_MAX_DN", float, 1.5, 0.5, 4.0, "max descent speed, m/s"),
-    ParamSpec("MPC_Z_VEL_MAX_UP", float, 3.0, 0.5, 8.0, "max climb speed, m/s"),
-    ParamSpec("NAV_DLL_ACT", int, 0, 0, 6, "GCS loss action (not simulated: the mock has no GCS-loss detector)"),
-    ParamSpec("NAV_RCL_ACT", int, 2, 0, 6, "manual control loss action: 0 off,1 Hold,2 RTL,3 Land,5 Term,6 Disarm"),
-    ParamSpec("SYS_AUTOSTART", int, 10040, 0, 9999999, "airframe id (informational)"),
-)
+#: One row a parameter: PX4 name, type, default, allowed closed range [min, max], meaning (with unit).
+_TABLE = """
+name              type   default  min     max       meaning
+COM_DISARM_LAND   float  2.0      -1.0    20.0      auto-disarm delay after landing, s (<=0 off)
+COM_DISARM_PRFLT  float  10.0     -1.0    20.0      auto-disarm if no take-off after arming, s (<=0 off)
+COM_OBL_RC_ACT    int    0        0       7         offboard loss action: 0 Pos,1 Alt,2 Stab,3 RTL,4 Land,5 Hold,6 Term,7 Disarm
+COM_OF_LOSS_T     float  1.0      0.0     60.0      offboard setpoint timeout, s
+COM_POSCTL_NAVL   int    0        0       1         position loss in POSCTL: 0 Alt/Manual, 1 Land/Descend
+COM_RC_IN_MODE    int    3        0       8         manual input: 0 RC only (MANUAL_CONTROL ignored), 1 MAVLink, 2/3 either, 4 none
+COM_RC_LOSS_T     float  0.5      0.0     35.0      manual control loss timeout, s
+COM_RC_OVERRIDE   int    1        0       3         stick override: bit0 auto modes, bit1 offboard
+COM_RC_STICK_OV   float  30.0     5.0     80.0      stick deflection for override, %
+COM_RCL_EXCEPT    int    0        0       7         RC loss exceptions: bit0 mission, bit1 hold, bit2 offboard
+EKF2_BARO_CTRL    int    1        0       1         barometer height fusion
+EKF2_EV_CTRL      int    15       0       15        vision fusion: bit0 hpos, bit1 vpos, bit2 vel, bit3 yaw
+EKF2_EV_DELAY     float  0.0      0.0     300.0     vision delay relative to IMU, ms
+EKF2_EV_QMIN      int    0        0       100       minimum accepted vision quality
+EKF2_GPS_CTRL     int    7        0       15        GNSS fusion: bit0 lon/lat, bit1 alt, bit2 3D vel
+EKF2_HGT_REF      int    1        0       3         height reference: 0 baro, 1 GNSS, 2 range, 3 vision
+EKF2_MAG_DECL     float  0.0      -180.0  180.0     magnetic declination used without GNSS, deg
+EKF2_NOAID_TOUT   int    5000000  500000  10000000  max inertial dead-reckoning time, us
+LNDMC_TRIG_TIME   float  1.0      0.1     10.0      land detector trigger time, s
+MIS_TAKEOFF_ALT   float  2.5      0.0     100.0     take-off altitude above home, m
+MPC_LAND_SPEED    float  0.7      0.6     5.0       landing descent speed, m/s
+MPC_MAN_Y_MAX     float  150.0    0.0     400.0     max manual yaw rate, deg/s
+MPC_THR_HOVER     float  0.5      0.1     0.8       hover thrust, normalised
+MPC_THR_MIN       float  0.12     0.05    0.5       min collective thrust in auto modes, normalised
+MPC_TKO_SPEED     float  1.5      1.0     5.0       take-off climb rate, m/s
+MPC_VEL_MANUAL    float  10.0     3.0     20.0      max horizontal velocity in POSCTL, m/s
+MPC_XY_VEL_MAX    float  12.0     0.0     20.0      max horizontal velocity, m/s
+MPC_Z_VEL_MAX_DN  float  1.5      0.5     4.0       max descent speed, m/s
+MPC_Z_VEL_MAX_UP  float  3.0      0.5     8.0       max climb speed, m/s
+NAV_DLL_ACT       int    0        0       6         GCS loss action (not simulated: the mock has no GCS-loss detector)
+NAV_RCL_ACT       int    2        0       6         manual control loss action: 0 off,1 Hold,2 RTL,3 Land,5 Term,6 Disarm
+SYS_AUTOSTART     int    10040    0       9999999   airframe id (informational)
+"""
+
+
+def _parse_table(text: str) -> tuple[ParamSpec, ...]:
+    kinds = {"int": int, "float": float}
+    specs = []
+    for line in text.strip().splitlines()[1:]:  # (the header row names the columns)
+        name, kind, default, lo, hi, doc = line.split(None, 5)
+        k = kinds[kind]
+        specs.append(ParamSpec(name, k, k(default), k(lo), k(hi), doc))
+    return tuple(specs)
+
+
+SPECS: tuple[ParamSpec, ...] = _parse_table(_TABLE)
 _BY_NAME = {s.name: s for s in SPECS}
 
 

@@ -76,7 +76,7 @@ PORT = Num(1, 65535, integer=True)
 
 
 @dataclass(frozen=True)
-class LinkConfig:
+class MavlinkInstanceConfig:
     name: str
     listen_port: int
     remote_port: int
@@ -117,8 +117,8 @@ class MockConfig:
     attitude_controller: str = setting(Choice(("px4", "neural_fxsmc")), "px4")
     controller_config: str = setting(Text(loose=True), "configs/sim.yaml")
     host: str = setting(Text(loose=True), "127.0.0.1")
-    api: LinkConfig = LinkConfig("api", 14580, 14540, "onboard")
-    gcs: LinkConfig = LinkConfig("gcs", 18570, 14550, "normal")
+    api: MavlinkInstanceConfig = MavlinkInstanceConfig("api", 14580, 14540, "onboard")
+    gcs: MavlinkInstanceConfig = MavlinkInstanceConfig("gcs", 18570, 14550, "normal")
     home_lat_deg: float = setting(Num(-89.0, 89.0), 47.397742, key="home.lat_deg")
     home_lon_deg: float = setting(Num(-180.0, 180.0), 8.545594, key="home.lon_deg")
     home_alt_m: float = setting(Num(-500.0, 9000.0), 488.0, key="home.alt_m")
@@ -146,9 +146,9 @@ def parse_config(data: Mapping[str, Any] | None, source: str = "<dict>") -> Mock
     links = r.sub("links")
     kw: dict[str, Any] = {"source": source}
     for name in ("api", "gcs"):
-        cur: LinkConfig = default_of(MockConfig, name)
+        cur: MavlinkInstanceConfig = default_of(MockConfig, name)
         lr = links.sub(name)
-        kw[name] = LinkConfig(name, lr.get("listen_port", PORT, cur.listen_port),
+        kw[name] = MavlinkInstanceConfig(name, lr.get("listen_port", PORT, cur.listen_port),
                               lr.get("remote_port", PORT, cur.remote_port),
                               lr.get("mode", Choice(("onboard", "normal")), cur.mode))
     ph = r.sub("physics")

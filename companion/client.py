@@ -225,8 +225,9 @@ class Drone:
         self.direct = MavlinkDirectAsync(self.system)
         await self.daemon.open()
         for coro in (self._watch_position(), self._watch_armed(), self._watch_landed(),
-                     self._watch_mode(), self._watch_statustext(), self._watch_estimator(),
-                     self._watch_attitude_target()):
+                     self._watch_mode(), self._watch_statustext(),
+                     self._watch_field("ESTIMATOR_STATUS", "flags", int, "estimator_flags"),
+                     self._watch_field("ATTITUDE_TARGET", "thrust", float, "thrust_norm")):
             self._tasks.append(asyncio.ensure_future(coro))
 
     async def close(self) -> None:
@@ -261,17 +262,12 @@ class Drone:
         async for st in self.telemetry.subscribe_status_text():
             self.statustext.append(f"{st.type.name}: {st.text}")
 
-    async def _watch_estimator(self) -> None:
-        async for msg in self.direct.subscribe_message("ESTIMATOR_STATUS"):
+    async def _watch_field(self, message: str, key: str, convert, attr: str) -> None:
+        """``self.<attr> = convert(<key> of each <message>)`` (MAVSDK's MavlinkDirect, JSON fields);
+        a message without a readable ``key`` is skipped."""
+        async for msg in self.direct.subscribe_message(message):
             try:
-                self.estimator_flags = int(json.loads(msg.fields_json)["flags"])
-            except (ValueError, KeyError, TypeError):
-                continue
-
-    async def _watch_attitude_target(self) -> None:
-        async for msg in self.direct.subscribe_message("ATTITUDE_TARGET"):
-            try:
-                self.thrust_norm = float(json.loads(msg.fields_json)["thrust"])
+                setattr(self, attr, convert(json.loads(msg.fields_json)[key]))
             except (ValueError, KeyError, TypeError):
                 continue
 

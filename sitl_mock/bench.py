@@ -12,6 +12,7 @@ import argparse
 import json
 import math
 import os
+import pathlib
 import socket
 import subprocess
 import sys
@@ -21,22 +22,18 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as m  # noqa: E402
 
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from companion import procs  # noqa: E402
+from companion.local_stack import MockPorts, mock_argv  # noqa: E402
 
 
 def run(speed: float, duration_s: float, vision: bool, extra: list[str]) -> dict:
-    api, api_remote, gcs, gcs_remote, cam, ctl = (_free_port() for _ in range(6))
-    cmd = [sys.executable, "-m", "sitl_mock", "--json", "--speed", str(speed), "--api-port", str(api),
-           "--api-remote-port", str(api_remote), "--gcs-port", str(gcs), "--gcs-remote-port", str(gcs_remote),
-           "--camera-port", str(cam), "--control-port", str(ctl), *(["--vision"] if vision else []), *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=sys.stderr, text=True)
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{api_remote}", source_system=255, dialect="common")
+    ports = MockPorts.choose()
+    cmd = mock_argv(ports, "--json", "--speed", str(speed), *(["--vision"] if vision else []), *extra)
+    # the mock's summary on its stdout (read below), its stderr on ours
+    proc = procs.start("mock", cmd, None, stdout=subprocess.PIPE, cwd=pathlib.Path.cwd())
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports.api_remote}", source_system=255, dialect="common")
     cam_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    cam_sock.bind(("127.0.0.1", cam))
+    cam_sock.bind(("127.0.0.1", ports.camera_port))
     cam_sock.setblocking(False)
     try:
         if conn.wait_heartbeat(timeout=15) is None:
@@ -80,16 +77,15 @@ def run(speed: float, duration_s: float, vision: bool, extra: list[str]) -> dict
                     conn.mav.command_long_send(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
                     conn.mav.command_long_send(1, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as c:
-            c.sendto(b'{"cmd": "shutdown"}', ("127.0.0.1", ctl))
-        out, _ = proc.communicate(timeout=20)
-        summary = json.loads(out.strip().splitlines()[-1])
+            c.sendto(b'{"cmd": "shutdown"}', ("127.0.0.1", ports.control_port))
+        out, _ = proc.popen.communicate(timeout=20)
+        summary = json.loads(out.decode().strip().splitlines()[-1])
         summary["altitude_m_at_end"] = None if lpos is None else round(-lpos.z, 3)
         summary["load_avg_1min"] = os.getloadavg()[0]
         summary["vision"] = vision
         return summary
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        proc.stop()
         conn.close()
         cam_sock.close()
 

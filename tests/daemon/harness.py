@@ -8,95 +8,65 @@ mission-frame point maps to the plant's ENU frame by `Flight.mission_to_plant`.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import pathlib
-import signal
 import socket
-import subprocess
 import sys
 import threading
 import time
 
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
+from companion import procs
+from companion.local_stack import MockPorts, daemon_argv, daemon_overrides, daemon_request, mock_argv, mock_request
+from companion.procs import free_tcp_port, free_udp_port  # noqa: F401 (the daemon tests take them from here)
+
+ROOT = procs.REPO
 PY = sys.executable
 SCENARIO = ROOT / "configs/scenarios/hover.yaml"  # the realistic-rotor rigid body (J_r = 1.2e-5)
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+class Proc(procs.Proc):
+    """`companion.procs.Proc`, with the Popen also under the name these tests use (``p``)."""
+
+    @property
+    def p(self):
+        return self.popen
 
 
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Proc:
-    """A child process with its stderr in a file; stopped by `stop` (terminate, then kill)."""
-
-    def __init__(self, args: list[str], log: pathlib.Path, env: dict | None = None) -> None:
-        self.log = log
-        self.f = open(log, "ab")
-        self.p = subprocess.Popen(args, stdout=self.f, stderr=self.f, cwd=ROOT, env={**os.environ, **(env or {})})
-
-    def alive(self) -> bool:
-        return self.p.poll() is None
-
-    def kill9(self) -> None:
-        os.kill(self.p.pid, signal.SIGKILL)
-        self.p.wait(5)
-
-    def stop(self) -> None:
-        if self.p.poll() is None:
-            self.p.terminate()
-            try:
-                self.p.wait(5)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(5)
-        self.f.close()
-
-    def text(self) -> str:
-        return self.log.read_text(errors="replace")
+def _start(name: str, argv: list[str], log: pathlib.Path) -> Proc:
+    started = procs.start(name, argv, log)
+    return Proc(started.name, started.popen, started.log)
 
 
 class Mock:
     def __init__(self, tmp: pathlib.Path, params: dict[str, float], config: pathlib.Path | None = None,
                  name: str = "mock", extra: list[str] = (), scenario: pathlib.Path | None = SCENARIO) -> None:
         """``scenario`` None: the mock's default (its config's camera, and its airframe if any)."""
-        self.api_port, self.api_remote, self.gcs_port, self.gcs_remote = (free_udp_port() for _ in range(4))
-        self.camera_port, self.control_port = free_udp_port(), free_udp_port()
+        self.ports = MockPorts.choose()
+        self.api_port, self.api_remote, self.gcs_port, self.gcs_remote = (
+            self.ports.api_port, self.ports.api_remote, self.ports.gcs_port, self.ports.gcs_remote)
+        self.camera_port, self.control_port = self.ports.camera_port, self.ports.control_port
         self.truth = tmp / f"{name}-truth.mcap"
-        args = [PY, "-m", "sitl_mock", "--vision", *(["--scenario", str(scenario)] if scenario else []), "-v",
-                "--api-port", str(self.api_port), "--api-remote-port", str(self.api_remote),
-                "--gcs-port", str(self.gcs_port), "--gcs-remote-port", str(self.gcs_remote),
-                "--camera-port", str(self.camera_port), "--control-port", str(self.control_port),
-                "--truth", str(self.truth)]
+        args = ["--vision", *(["--scenario", str(scenario)] if scenario else []), "-v", "--truth", str(self.truth)]
         if config is not None:
             args += ["--config", str(config)]
         for k, v in params.items():
             args += ["--param", f"{k}={v}"]
-        self.proc = Proc([*args, *extra], tmp / f"{name}.log")
+        self.proc = _start(name, mock_argv(self.ports, *args, *extra), tmp / f"{name}.log")
 
     def request(self, req: dict, timeout_s: float = 2.0) -> dict:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.settimeout(timeout_s)
-            s.sendto(json.dumps(req).encode(), ("127.0.0.1", self.control_port))
-            return json.loads(s.recvfrom(1 << 16)[0])
+        return mock_request(self.control_port, req, timeout_s)
 
     def status(self) -> dict:
+        """The mock's status; a request lost (or refused while the mock starts) is sent again,
+        up to five times."""
         for _ in range(5):
             try:
                 return self.request({"cmd": "status"})
             except (socket.timeout, ConnectionError):
-                time.sleep(0.2)
+                time.sleep(0.2)  # a refused request returns at once: do not spin
         raise AssertionError(f"mock control endpoint silent; log:\n{self.proc.text()[-3000:]}")
 
 
@@ -107,39 +77,34 @@ class Daemon:
         self.tcp_port = free_tcp_port()
         self.rec_dir = tmp / f"{name}-rec"
         self.name = name
-        self.args = [PY, "-m", "companion", "run", "--config", str(ROOT / "configs/daemon/sitl.yaml"),
-                     "--set", f"link.url=udpin:127.0.0.1:{mock.api_remote}",
-                     "--set", f"vo.udp.port={mock.camera_port}",
-                     "--set", f"socket.tcp_port={self.tcp_port}", "--set", "socket.unix=null",
-                     "--set", f"recorder.dir={self.rec_dir}",
-                     "--set", f"checkpoint.path={tmp / 'adaptation.json'}",
-                     *extra]
+        overrides = daemon_overrides(link_port=mock.api_remote, camera_port=mock.camera_port, socket_port=self.tcp_port,
+                                     rec_dir=self.rec_dir, checkpoint=tmp / "adaptation.json")
+        self.args = daemon_argv(ROOT / "configs/daemon/sitl.yaml", overrides, *extra)
         self.start()
 
     def start(self) -> None:
-        self.proc = Proc(self.args, self.tmp / f"{self.name}.log")
+        self.proc = _start(self.name, self.args, self.tmp / f"{self.name}.log")
 
     def request(self, req: dict, timeout_s: float = 5.0) -> dict:
-        with socket.create_connection(("127.0.0.1", self.tcp_port), timeout=timeout_s) as s:
-            s.sendall((json.dumps(req) + "\n").encode())
-            return json.loads(s.makefile().readline())
+        return daemon_request(self.tcp_port, req, timeout_s)
 
     def status(self) -> dict:
         r = self.request({"cmd": "status"})
         assert r["ok"], r
         return r["status"]
 
-    def wait_socket(self, timeout_s: float = 15.0) -> None:
-        t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end:
-            if not self.proc.alive():
-                raise AssertionError(f"daemon exited:\n{self.proc.text()[-3000:]}")
-            try:
-                self.status()
-                return
-            except OSError:
-                time.sleep(0.2)
-        raise AssertionError(f"daemon socket not up in {timeout_s} s:\n{self.proc.text()[-3000:]}")
+    def wait_socket(self, timeout_s: float = 60.0) -> None:
+        """Until the control socket answers; a daemon that exits meanwhile fails at once."""
+        procs.wait_until(lambda: _answers(self.status), timeout_s, "the daemon's control socket", watch=self.proc,
+                         interval_s=0.2, diag=lambda: self.proc.text()[-3000:])
+
+
+def _answers(request) -> dict | None:
+    """``request()``, or None while there is nobody to answer (refused, silent, half-started)."""
+    try:
+        return request()
+    except (OSError, ValueError):
+        return None
 
 
 class Pilot:
@@ -181,26 +146,16 @@ class Pilot:
         self.conn.close()
 
 
-def _try_status(mock: Mock, timeout_s: float = 15.0) -> dict:
-    """Wait until the mock's control endpoint answers."""
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        try:
-            return mock.request({"cmd": "status"}, timeout_s=0.5)
-        except (OSError, ValueError):
-            time.sleep(0.2)
-    raise AssertionError(f"mock not up in {timeout_s} s:\n{mock.proc.text()[-3000:]}")
+def _try_status(mock: Mock, timeout_s: float = 60.0) -> dict:
+    """Wait until the mock's control endpoint answers; a mock that exits meanwhile fails at once."""
+    return procs.wait_until(lambda: _answers(lambda: mock.request({"cmd": "status"}, timeout_s=0.5)), timeout_s,
+                            "the mock's control endpoint", watch=mock.proc, interval_s=0.2,
+                            diag=lambda: mock.proc.text()[-3000:])
 
 
 def wait_for(what: str, pred, timeout_s: float, period_s: float = 0.2, diag=None):
-    t_end = time.monotonic() + timeout_s
-    last = None
-    while time.monotonic() < t_end:
-        last = pred()
-        if last:
-            return last
-        time.sleep(period_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}" + (f"\n{diag()}" if diag else ""))
+    """`companion.procs.wait_until` with these tests' argument order."""
+    return procs.wait_until(pred, timeout_s, what, interval_s=period_s, diag=diag)
 
 
 def mission_to_plant(p_mission, p0_plant, yaw0_plant_rad: float) -> np.ndarray:

@@ -1,54 +1,17 @@
-"""Helpers for the mission/router tests: free ports, processes that are always stopped."""
+"""Helpers for the mission/router tests (processes, ports and waiting are `companion.procs`')."""
 
 from __future__ import annotations
 
-import contextlib
 import os
-import pathlib
 import select
-import signal
 import socket
-import subprocess
 import sys
 import threading
-import time
 import tty
 
-from companion.commands.demo import free_udp_ports  # noqa: F401 (re-exported for the tests)
+from companion.procs import REPO  # noqa: F401 (the tests' working directory)
 
-REPO = pathlib.Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
-
-
-def start(args: list[str], log_path: str, env: dict | None = None) -> subprocess.Popen:
-    """Start a process in its own process group, stdout+stderr to ``log_path``."""
-    log = open(log_path, "wb")
-    return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, cwd=REPO,
-                            start_new_session=True, env=env)
-
-
-def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int | None:
-    """SIGTERM the process group, SIGKILL it if it does not exit in time."""
-    if proc.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout_s)
-    return proc.returncode
-
-
-def wait_for(pred, timeout_s: float, what: str, interval_s: float = 0.05):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(interval_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 class PtyUdpBridge(threading.Thread):

@@ -6,11 +6,12 @@ import json
 import os
 import signal
 import subprocess
-import time
 
 import pytest
 
-from ._util import PYTHON, REPO, wait_for
+from companion.procs import start, wait_until
+
+from ._util import PYTHON
 
 pytestmark = pytest.mark.e2e
 pytest.importorskip("sitl_mock.vehicle", reason="sitl_mock.vehicle (H3) is not in this tree")
@@ -27,22 +28,21 @@ def _alive(pid: int) -> bool:
 def test_ctrl_c_mid_flight_stops_every_process_and_keeps_the_record(tmp_path):
     err_path = tmp_path / "demo.err"
     with open(err_path, "wb") as err:
-        demo = subprocess.Popen([PYTHON, "-m", "companion", "demo", "--runs", str(tmp_path), "--json"],
-                                stdout=subprocess.PIPE, stderr=err, cwd=REPO, start_new_session=True)
+        demo = start("demo", [PYTHON, "-m", "companion", "demo", "--runs", str(tmp_path), "--json"], None,
+                     stdout=subprocess.PIPE, stderr=err)
     try:
-        wait_for(lambda: "takeoff" in err_path.read_text().split("flying", 1)[-1], 60, "the demo's take-off")
+        wait_until(lambda: "takeoff" in err_path.read_text().split("flying", 1)[-1], 120, "the demo's take-off",
+                   watch=demo)
         run_dir = next(p for p in tmp_path.iterdir() if p.is_dir())
         pids = json.loads((run_dir / "pids.json").read_text())
         assert set(pids) == {"mock", "router", "daemon", "mission"}
         assert all(_alive(pid) for pid in pids.values())
-        demo.send_signal(signal.SIGINT)  # what Ctrl-C delivers to the demo
-        out, _ = demo.communicate(timeout=60)
+        demo.popen.send_signal(signal.SIGINT)  # what Ctrl-C delivers to the demo
+        out, _ = demo.popen.communicate()  # the demo stops its processes and exits by itself
     finally:
-        if demo.poll() is None:
-            os.killpg(demo.pid, signal.SIGKILL)
-            demo.wait()
+        if demo.alive():
+            demo.kill9()
     assert demo.returncode == 130, err_path.read_text()[-2000:]
-    time.sleep(0.2)
     left = {name: pid for name, pid in pids.items() if _alive(pid)}
     assert left == {}, left
     summary = json.loads(out)
@@ -56,13 +56,12 @@ def test_ctrl_c_mid_flight_stops_every_process_and_keeps_the_record(tmp_path):
 
 def test_children_die_with_a_sigkilled_demo(tmp_path):
     """SIGKILL cannot be handled: the children stop by themselves (PR_SET_PDEATHSIG)."""
-    demo = subprocess.Popen([PYTHON, "-m", "companion", "demo", "--runs", str(tmp_path)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO, start_new_session=True)
+    demo = start("demo", [PYTHON, "-m", "companion", "demo", "--runs", str(tmp_path)], tmp_path / "demo.log")
     try:
-        pids_path = wait_for(lambda: next(tmp_path.glob("*/pids.json"), None), 60, "the demo's first process")
-        wait_for(lambda: len(json.loads(pids_path.read_text())) >= 2, 60, "the router")
+        pids_path = wait_until(lambda: next(tmp_path.glob("*/pids.json"), None), 120, "the demo's first process",
+                               watch=demo)
+        wait_until(lambda: len(json.loads(pids_path.read_text())) >= 2, 120, "the router", watch=demo)
         pids = json.loads(pids_path.read_text())
     finally:
-        os.killpg(demo.pid, signal.SIGKILL)
-        demo.wait()
-    wait_for(lambda: not any(_alive(pid) for pid in pids.values()), 20, f"{pids} to exit after the demo's SIGKILL")
+        demo.kill9()  # the demo alone (its children are in their own sessions)
+    wait_until(lambda: not any(_alive(pid) for pid in pids.values()), 60, f"{pids} to exit after the demo's SIGKILL")

@@ -13,9 +13,7 @@ offboard-loss action (COM_OBL_RC_ACT = Land) bring the vehicle down and disarm i
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -25,10 +23,10 @@ import pytest
 import yaml
 
 from companion import analysis
-from companion.commands.demo import Ports, Stack, daemon_argv, daemon_overrides, start_stack, tail, wait_until
-from companion.commands.demo import CAMERA_FRAME_YAW_DEG, _daemon_answers
+from companion.local_stack import CAMERA_FRAME_YAW_DEG, Ports, daemon_answers, daemon_argv, start_stack
+from companion.procs import REPO, Stack, tail, wait_until
 
-from ._util import PYTHON, REPO, PtyUdpBridge
+from ._util import PYTHON, PtyUdpBridge
 
 pytestmark = pytest.mark.e2e
 pytest.importorskip("sitl_mock.vehicle", reason="sitl_mock.vehicle (H3) is not in this tree")
@@ -98,10 +96,10 @@ def _altitude_m(log_path) -> float:
     return heights[-1] if heights else float("nan")
 
 
-def fly(stack: Stack, ports: Ports, mission_path, name: str):
+def fly(stack: Stack, ports: Ports, mission_path, name: str, watch: bool):
     return stack.start(name, [PYTHON, "-m", "companion", "fly", str(mission_path), "--json",
                               "--mavlink", f"udpin://127.0.0.1:{ports.mavsdk}",
-                              "--daemon", f"tcp://127.0.0.1:{ports.daemon_socket}"]).popen
+                              "--daemon", f"tcp://127.0.0.1:{ports.daemon_socket}"], watch=watch).popen
 
 
 @dataclass
@@ -131,7 +129,7 @@ def flights(tmp_path_factory) -> Flights:
     (tmp_path / "hover.yaml").write_text(yaml.safe_dump(hover, sort_keys=False))
     wall_minus_mono_s = (time.time_ns() - time.monotonic_ns()) * 1e-9
     daemon_cfg = REPO / "configs" / "daemon" / "sitl.yaml"
-    bridge = PtyUdpBridge(ports.mock_api_remote)
+    bridge = PtyUdpBridge(ports.mock.api_remote)
     bridge.start()
     gcs = Gcs(ports.gcs)
     gcs.start()
@@ -140,15 +138,14 @@ def flights(tmp_path_factory) -> Flights:
         start_stack(stack, ports, daemon_cfg, vehicle_url=f"serial:{bridge.slave_path}:921600")
         # --- flight 1: the mission; MAVSDK flies it from inside `companion fly`
         t_flight1 = time.monotonic()
-        mission = fly(stack, ports, tmp_path / "mission.yaml", "mission")
-        mission.wait(150)
+        mission = fly(stack, ports, tmp_path / "mission.yaml", "mission", watch=False)
+        # the mission ends by itself; the bound only guards against a hang
+        wait_until(lambda: mission.poll() is not None, 600, "flight 1's mission to end", watch=stack, interval_s=0.5)
         log = (tmp_path / "mission.log").read_text()
         result = json.loads(log[log.find("{\n"):log.rfind("}") + 1]) if "{\n" in log else {"ok": False, "phases": []}
         # landed and disarmed (normally, or by the daemon's landing after an abort)
-        wait_until(lambda: gcs.disarmed_since(t_flight1 + 10), 60, "the vehicle disarmed after flight 1", stack)
-        daemon1 = next(p for p in stack.procs if p.name == "daemon")
-        stack.stop(daemon1)  # SIGTERM: the daemon finishes its MCAP
-        stack.procs.remove(daemon1)
+        wait_until(lambda: gcs.disarmed_since(t_flight1 + 10), 60, "the vehicle disarmed after flight 1", watch=stack)
+        stack.stop(stack.get("daemon"), forget=True)  # SIGTERM: the daemon finishes its MCAP
         flight1 = sorted((tmp_path / "daemon").glob("*.mcap"))
         loops = analysis.load_run(flight1)
         (tmp_path / "flight1").mkdir()
@@ -156,15 +153,13 @@ def flights(tmp_path_factory) -> Flights:
             f.rename(tmp_path / "flight1" / f.name)
 
         # --- flight 2: take off, SIGKILL the daemon in the air
-        daemon2 = stack.start("daemon2", daemon_argv(daemon_cfg, daemon_overrides(ports, tmp_path)))
-        wait_until(lambda: _daemon_answers(ports.daemon_socket), 30, "the restarted daemon", stack)
-        mission2 = fly(stack, ports, tmp_path / "hover.yaml", "mission2")
-        wait_until(lambda: _altitude_m(tmp_path / "mission2.log") > 0.6, 60, "flight 2 above 0.6 m", stack)
+        daemon2 = stack.start("daemon2", daemon_argv(daemon_cfg, ports.daemon_overrides(tmp_path)))
+        wait_until(lambda: daemon_answers(ports.daemon_socket), 30, "the restarted daemon", watch=stack)
+        mission2 = fly(stack, ports, tmp_path / "hover.yaml", "mission2", watch=True)
+        wait_until(lambda: _altitude_m(tmp_path / "mission2.log") > 0.6, 60, "flight 2 above 0.6 m", watch=stack)
         t_kill = time.monotonic()
-        os.killpg(daemon2.popen.pid, signal.SIGKILL)
-        daemon2.popen.wait(5)
-        stack.procs.remove(daemon2)
-        mission2.wait(30)
+        stack.kill9(daemon2)
+        wait_until(lambda: mission2.poll() is not None, 600, "flight 2's mission to end without its daemon", interval_s=0.5)
         wait_until(lambda: gcs.disarmed_since(t_kill), 60, "the GCS to see the vehicle land and disarm")
         t_end = time.monotonic()
         router = json.loads((tmp_path / "router.json").read_text())

@@ -123,7 +123,9 @@ def test_file_errors_name_the_file(tmp_path):
 def test_fly_says_what_it_could_not_reach(tmp_path):
     import subprocess
 
-    from ._util import PYTHON, free_udp_ports
+    from companion.procs import free_udp_ports
+
+    from ._util import PYTHON
 
     (port,) = free_udp_ports(1)
     out = subprocess.run([PYTHON, "-m", "companion", "fly", str(pathlib.Path(REPO, "configs/missions/hover.yaml")),

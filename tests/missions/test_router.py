@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import socket
 import subprocess
-import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -102,9 +101,19 @@ class Peer:
         self.sock.close()
 
 
+class Clock:
+    """The router's clock in these tests: it moves only when a test moves it (``t_s``)."""
+
+    def __init__(self) -> None:
+        self.t_s = 1000.0
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
 @pytest.fixture()
 def three_way():
-    router = Router.from_urls({n: "udpin://127.0.0.1:0" for n in ("vehicle", "daemon", "gcs")})
+    router = Router.from_urls({n: "udpin://127.0.0.1:0" for n in ("vehicle", "daemon", "gcs")}, clock=Clock())
     ports = {e.name: e.local_port for e in router.endpoints}
     peers = {
         "vehicle": Peer(1, 1, ports["vehicle"]),
@@ -178,7 +187,7 @@ def test_sequence_gaps_count_as_loss_per_source(three_way):
     snap = router.snapshot()["endpoints"]["vehicle"]
     assert snap["seq_lost"] == 3 and snap["seq_repeats"] == 3
     # A source that restarts after a silence begins its sequence anew: re-synchronised, not loss.
-    time.sleep(0.6)
+    router.clock.t_s += 0.6
     restarted = _mav(1, 1)
     restarted.seq = 2  # pymavlink's udpin drops (yet counts) what it sends before it has a peer
     v.sock.sendto(_frame(restarted, restarted.heartbeat_encode(6, 8, 0, 0, 4)), v.router)

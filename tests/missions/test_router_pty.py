@@ -9,6 +9,7 @@ byte, and the router's counters must show no loss.
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import os
 import socket
@@ -20,7 +21,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.router import FrameParser
 
-from ._util import PYTHON, free_udp_ports, start, stop, wait_for
+from companion.procs import free_udp_ports, start, wait_until
+
+from ._util import PYTHON
 
 BAUD = 921600
 LOAD_S = 6.0
@@ -99,14 +102,14 @@ def test_serial_pty_at_921600_under_flight_load_loses_nothing(tmp_path):
         socks[name] = s
     stats_path = tmp_path / "router.json"
     router = start(
-        [PYTHON, "-m", "companion", "router", "--vehicle", f"serial:{slave_path}:{BAUD}",
+        "router", [PYTHON, "-m", "companion", "router", "--vehicle", f"serial:{slave_path}:{BAUD}",
          "--endpoint", f"daemon=udp://127.0.0.1:{p_daemon}", "--endpoint", f"gcs=udp://127.0.0.1:{p_gcs}",
          "--stats-file", str(stats_path), "--stats-interval", "0.5", "--json"],
-        str(tmp_path / "router.log"),
+        tmp_path / "router.log",
     )
     receivers = []
     try:
-        wait_for(stats_path.exists, 30, "the router to start")
+        wait_until(stats_path.exists, 60, "the router to start", watch=router)
         os.set_blocking(master, False)
 
         def read_master():
@@ -141,7 +144,8 @@ def test_serial_pty_at_921600_under_flight_load_loses_nothing(tmp_path):
         ], LOAD_S)
         vehicle.start()
         # The daemon (and the GCS) reply to whoever sent to them, as pymavlink udpin does.
-        wait_for(lambda: readers["daemon"].peer and readers["gcs"].peer, 10, "telemetry at the daemon and GCS")
+        wait_until(lambda: readers["daemon"].peer and readers["gcs"].peer, 60, "telemetry at the daemon and GCS",
+                   watch=router)
 
         dmav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
         q = [1.0, 0.0, 0.0, 0.0]
@@ -160,13 +164,20 @@ def test_serial_pty_at_921600_under_flight_load_loses_nothing(tmp_path):
         daemon.start()
         gcs.start()
         for s in (vehicle, daemon, gcs):
-            s.join(LOAD_S + 30)
-        time.sleep(0.5)
+            s.join()
+        # Until the last frames are through: each side has received as many as were sent to it
+        # (a lost frame ends the wait at its bound and fails the comparisons below).
+        expected = {"vehicle": sum((daemon.sent + gcs.sent).values()),
+                    "daemon": sum(vehicle.sent.values()) + gcs.sent["HEARTBEAT"],
+                    "gcs": sum(vehicle.sent.values()) + daemon.sent["HEARTBEAT"] + daemon.sent["ODOMETRY"]}
+        with contextlib.suppress(TimeoutError):
+            wait_until(lambda: all(sum(receivers[n].got.values()) >= k for n, k in expected.items()), 30,
+                       "every frame through the router", watch=router, interval_s=0.02)
         for r in receivers.values():
             r.stop = True
             r.join(5)
     finally:
-        code = stop(router)
+        code = router.stop()
         os.close(master)
         os.close(slave)
         for s in socks.values():

@@ -40,7 +40,9 @@ output:
   thrust_unit: normalized
   thrust_min: 0.05         # keep the motors spinning in flight
   thrust_max: 0.9
-  tilt_max_deg: 20.0       # 3.6 m/s^2 sideways; a 0.4 m step rings less at the limit than with 30
+  tilt_max_deg: 35.0       # = the daemon's last guard (failsafe.tilt_max_deg 35), so the controller's own anti-windup
+                           # acts at the limit; PX4's MPC_TILTMAX_AIR is 45. 20 deg lost 2 of 300 sweep cases (light
+                           # airframes lurching ~2 m after a heavy off-centre payload pushed back too slowly, issue 9)
   torque_max_nm: [1.0, 1.0, 1.0]
 
 position:

@@ -15,7 +15,10 @@ Constraints (penalised; a reported point satisfies them all):
     closed loop stable;
   - 0.5 m step with the PX4 model at VO 10 ms and 80 ms: overshoot <= 10 %, settled to 10 % within 3 s.
 Search: a coarse grid, then Nelder-Mead (numpy only) in log-space from the best few grid points.
-Prints the best points and the chosen gains with their margins.
+Prints the best points and the chosen gains with their margins, and PX4's default position gains in
+the same form, judged as the sweep flies them: with MPC_XY_VEL_D_ACC 0.2 on the measured acceleration
+(:func:`accel_feedback_margins`; without it, as in the first version of this script, they show 33.9 deg
+at the floors, with it 42.9 deg).
 """
 
 from __future__ import annotations
@@ -37,11 +40,22 @@ from companion.control import margins as M  # noqa: E402
 STEP_M_S2 = 0.77  # 1 N on 1.69 kg (light_quad + 25 % payload) x 1.3: drag and the payload's tilt bias
 GUST_M_S2 = 0.38  # 0.5 N gusts
 PM_MIN, GM_MIN, OVER_MAX, SETTLE_MAX = 45.0, 6.0, 10.0, 3.0
+#: PX4's default position loop in the linear form of margins.Linearised: MPC_XY_P 0.95 (c1), the
+#: velocity gain 1 (K2'), MPC_XY_VEL_P_ACC 1.8 (Lambda), MPC_XY_VEL_I_ACC 0.4 (Ki); its
+#: MPC_XY_VEL_D_ACC 0.2 acts on the measured acceleration, low-passed at 5 Hz in the sweep's adapter
+PX4_XY = M.Linearised(0.95, 1.0, 1.8, 0.4)
+PX4_XY_VEL_D_ACC = 0.2
+PX4_ACC_LPF_HZ = 5.0
 
 
-def sim_disturbance(loop: M.Loop, dist, t_end_s: float) -> tuple[np.ndarray, np.ndarray]:
+def sim_disturbance(loop: M.Loop, dist, t_end_s: float, kd: float = 0.0,
+                    lpf_hz: float = PX4_ACC_LPF_HZ) -> tuple[np.ndarray, np.ndarray]:
     """The sampled-data loop of margins.simulate_step with the setpoint at 0 and an acceleration
-    disturbance ``dist(t)`` (m/s^2) on the vehicle (added after the inner loop). Returns (t, p)."""
+    disturbance ``dist(t)`` (m/s^2) on the vehicle (added after the inner loop). Returns (t, p).
+    ``kd``: PX4-style feedback of the measured acceleration, ``a_cmd -= kd a_f`` with ``a_f`` the
+    difference of the measured (delayed) velocity over one period through a first-order low-pass at
+    ``lpf_hz`` (sitl_mock.world.offline's PX4 adapter); 0 = the Neural-FxSMC loop.
+    ``loop.extra_delay_s`` is added to the measurement delay."""
     a, b, c = M._plant_ss(loop)
     n = len(b)
     h = loop.period_s
@@ -55,7 +69,9 @@ def sim_disturbance(loop: M.Loop, dist, t_end_s: float) -> tuple[np.ndarray, np.
     di = M._expm(big2)
     ad2, bd2 = di[:2, :2], di[:2, 2]
     cv = c @ a
-    lag = int(round(loop.vo_latency_s / h))
+    lag = int(round((loop.vo_latency_s + loop.extra_delay_s) / h))
+    k_lpf = h / (h + 1.0 / (2.0 * math.pi * lpf_hz))
+    a_f, v_prev = 0.0, 0.0
     lin, m, g = loop.lin, loop.m, loop.gain
     steps = int(round(t_end_s / h))
     hp, hv = np.zeros(steps + lag + 2), np.zeros(steps + lag + 2)
@@ -67,7 +83,9 @@ def sim_disturbance(loop: M.Loop, dist, t_end_s: float) -> tuple[np.ndarray, np.
         hp[k + lag], hv[k + lag] = p, v
         u = u_next
         s_ = lin.c1 * hp[k] + lin.k2 * hv[k]
-        u_next = -g * (lin.lam * s_ + eps) / m
+        a_f += k_lpf * ((hv[k] - v_prev) / h - a_f)  # measured acceleration (used only with kd > 0)
+        v_prev = hv[k]
+        u_next = -g * (lin.lam * s_ + eps) / m - kd * a_f
         eps += lin.ki * s_ * h
         t_out[k], p_out[k] = k * h, p
         x = ad @ x + bd * u
@@ -84,6 +102,51 @@ def disturbance(gusts: tuple[float, ...]):
 def rms(t, p, t0, t1):
     w = (t >= t0) & (t < t1)
     return float(np.sqrt(np.mean(p[w] ** 2)))
+
+
+def accel_feedback_response(loop: M.Loop, kd: float, lpf_hz: float = PX4_ACC_LPF_HZ, w: np.ndarray = M.W_GRID):
+    """``L(jw)`` of ``loop`` with PX4-style feedback of the measured acceleration (gain ``kd``,
+    first-order low-pass at ``lpf_hz``): the command is ``-(C(s) e + kd LPF(s) a_meas)`` and both
+    measurements come through the same delays, so ``L = (C / (m s^2) + kd LPF) G_in D``
+    (``D``: delay, hold and compute delay as in margins.Loop.response). kd = 0 gives margins'
+    own L(s)."""
+    s = 1j * w
+    lin = loop.lin
+    n_in, d_in = loop.inner.tf()
+    g_in = np.polyval(n_in, s) / np.polyval(d_in, s)
+    c = loop.gain * (lin.lam + lin.ki / s) * (lin.c1 + lin.k2 * s) / loop.m
+    T = loop.period_s
+    d = np.exp(-s * loop.delay_s) * (np.sinc(w * T / (2 * math.pi)) * np.exp(-s * T / 2) if T > 0 else 1.0)
+    return (c / s**2 + kd / (1.0 + s / (2 * math.pi * lpf_hz))) * g_in * d
+
+
+def accel_feedback_margins(loop: M.Loop, kd: float, lpf_hz: float = PX4_ACC_LPF_HZ) -> dict:
+    """Phase margin (deg) and crossover (rad/s), upward and downward gain margins (dB) of
+    :func:`accel_feedback_response`, with the crossing logic of margins.margins: ``{"pm", "wc",
+    "gm", "gm_low"}``."""
+    w = M.W_GRID
+    h = accel_feedback_response(loop, kd, lpf_hz, w)
+    lm = np.log(np.abs(h))
+    ph = np.degrees(np.unwrap(np.angle(h)))
+    ph -= 360.0 * round((ph[0] + (270.0 if loop.lin.ki > 0 else 180.0)) / 360.0)  # 1/s^3 (1/s^2) branch
+    pm, wc = math.inf, math.nan
+    for i in M._crossings(lm):
+        wx = M._interp(w, lm, i)
+        p = float(np.interp(math.log(wx), np.log(w[i:i + 2]), ph[i:i + 2]))
+        m_ = (p + 360.0) % 360.0 - 180.0
+        if m_ < pm:
+            pm, wc = m_, wx
+    gm, gm_low = math.inf, math.inf
+    shifted = (ph + 180.0) / 360.0
+    k = np.floor(shifted)
+    for i in np.nonzero(k[:-1] != k[1:])[0]:
+        wx = M._interp(w, shifted, i, max(k[i], k[i + 1]))
+        g_db = -20.0 * float(np.interp(math.log(wx), np.log(w[i:i + 2]), lm[i:i + 2])) / math.log(10.0)
+        if 0 < g_db < gm:
+            gm = g_db
+        elif g_db <= 0 and -g_db < gm_low:
+            gm_low = -g_db
+    return {"pm": pm, "wc": wc, "gm": gm, "gm_low": gm_low}
 
 
 @dataclasses.dataclass
@@ -194,7 +257,16 @@ def main() -> None:
     cur = prob.evaluate(float(np.asarray(params.lam)[i]), float(np.asarray(params.k2)[i]), float(np.asarray(params.rho2)[i]))
     show(cur, "config")
     if a.channel == "xy":  # PX4's own position gains (MPC_XY_P 0.95, MPC_XY_VEL_P/I 1.8/0.4) in the same form
-        show(prob.evaluate_lin(Point(math.nan, math.nan, math.nan, M.Linearised(0.95, 1.0, 1.8, 0.4))), "PX4 defaults")
+        show(prob.evaluate_lin(Point(math.nan, math.nan, math.nan, PX4_XY)), "PX4 defaults without MPC_XY_VEL_D_ACC")
+        fl = M.Floors().conditions
+        floors_loop = M.Loop(PX4_XY, 1.0, prob.inner(fl), fl.vo_latency_s, fl.period_s)
+        for label, kd in (("without", 0.0), ("with", PX4_XY_VEL_D_ACC)):
+            r = accel_feedback_margins(floors_loop, kd)
+            c = M.Conditions(vo_latency_s=0.06)
+            t, p = sim_disturbance(M.Loop(PX4_XY, 1.0, prob.inner(c), 0.06, 0.01), disturbance((25.0, 27.5)), 30.0, kd)
+            print(f"PX4 defaults {label} MPC_XY_VEL_D_ACC {PX4_XY_VEL_D_ACC:g} (the sweep flies it with): floors PM "
+                  f"{r['pm']:.1f} deg, w_c {r['wc']:.2f} rad/s, GM {r['gm']:.1f} dB, low {r['gm_low']:.1f} dB | "
+                  f"dist RMSE 25-30 s w/ gusts {rms(t, p, 25.0, 30.0):.3f} m")
     if a.channel == "xy":
         grid = [(l, k, r) for l in (0.6, 0.8, 1.0, 1.2, 1.5) for k in (1.5, 2.0, 2.5, 3.0) for r in (2.0, 4.0, 6.0, 8.0, 16.0)]
     else:

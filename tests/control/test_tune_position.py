@@ -4,6 +4,7 @@ position gains, in the same linear form, miss the 45 deg floor."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import math
 import sys
@@ -51,3 +52,34 @@ def test_disturbance_simulation_settles_to_zero_with_an_integrator(problem):
     t2, p2 = T.sim_disturbance(loop, lambda t: 2.0, 60.0)
     assert abs(p[-1]) < 0.01 * np.abs(p).max()
     assert np.allclose(p2, 2.0 * p, atol=1e-9)
+
+
+def test_accel_feedback_margins_without_the_term_are_the_margins_of_companion_margins():
+    loop = M.Loop(M.Linearised(1.0, 1.73, 1.1, 0.174), 1.0, M.LagModel(0.15), 0.05, 0.01)
+    mg, r = M.margins(loop, step=False), T.accel_feedback_margins(loop, 0.0)
+    assert r["pm"] == pytest.approx(mg.phase_margin_deg, abs=1e-6)
+    assert r["wc"] == pytest.approx(mg.crossover_rad_s, rel=1e-6)
+    assert r["gm"] == pytest.approx(mg.gain_margin_db, abs=1e-6)
+    assert r["gm_low"] == pytest.approx(mg.gain_margin_low_db, abs=1e-6)
+
+
+def _growth(loop, kd, w, t_end_s=60.0):
+    """Peak |p| over the last 3 periods at ``w`` over the 3 before, after a 0.5 s pulse."""
+    t, p = T.sim_disturbance(loop, lambda t: 1.0 if t < 0.5 else 0.0, t_end_s, kd=kd)
+    per = 2 * math.pi / w
+    late, before = t > t_end_s - 3 * per, (t > t_end_s - 6 * per) & (t <= t_end_s - 3 * per)
+    return float(np.abs(p[late]).max() / np.abs(p[before]).max())
+
+
+def test_px4_defaults_as_flown_with_their_acceleration_term_have_43_deg_at_the_floors():
+    """The sweep's PX4-style loop feeds back the measured acceleration (MPC_XY_VEL_D_ACC 0.2): judged
+    as flown it has ~43 deg at the floors (34 without the term), still under the 45 deg floor; the
+    time simulation of the same loop puts the stability edge at an extra delay of PM / w_c."""
+    fl = M.Floors().conditions
+    loop = M.Loop(T.PX4_XY, 1.0, M.LagModel(fl.inner_lag_s), fl.vo_latency_s, fl.period_s)
+    without, with_d = T.accel_feedback_margins(loop, 0.0), T.accel_feedback_margins(loop, T.PX4_XY_VEL_D_ACC)
+    assert without["pm"] < 35.0 and 40.0 < with_d["pm"] < 45.0, (without, with_d)
+    edge = math.radians(with_d["pm"]) / with_d["wc"]
+    g = {f: _growth(dataclasses.replace(loop, extra_delay_s=f * edge), T.PX4_XY_VEL_D_ACC, with_d["wc"])
+         for f in (0.8, 1.0, 1.2)}
+    assert g[0.8] < 0.5 and 0.8 < g[1.0] < 1.2 and g[1.2] > 2.0, g

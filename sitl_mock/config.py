@@ -149,8 +149,8 @@ def parse_config(data: Mapping[str, Any] | None, source: str = "<dict>") -> Mock
         cur: MavlinkInstanceConfig = default_of(MockConfig, name)
         lr = links.sub(name)
         kw[name] = MavlinkInstanceConfig(name, lr.get("listen_port", PORT, cur.listen_port),
-                              lr.get("remote_port", PORT, cur.remote_port),
-                              lr.get("mode", Choice(("onboard", "normal")), cur.mode))
+                                          lr.get("remote_port", PORT, cur.remote_port),
+                                          lr.get("mode", Choice(("onboard", "normal")), cur.mode))
     ph = r.sub("physics")
     spec = lambda name: spec_of(MockConfig, name)  # noqa: E731
     kw["physics_hz"] = ph.get("rate_hz", spec("physics_hz"), default_of(MockConfig, "physics_hz"))

@@ -118,8 +118,9 @@ def test_control_step_checks_the_finished_command():
 def test_failsafe_limits_fold_into_the_cascade():
     """failsafe.thrust_max_norm / tilt_max_deg tighter than the controller's: the cascade applies
     them (once, with its anti-windup); looser ones change nothing."""
-    loose = _hovering_cascade(0.9, math.radians(35))
-    assert loose.tilt_max_deg == 20.0 and not loose.tilt_bound_by_extra  # configs/vehicle.yaml: 20 deg, 0.9
+    own_tilt_deg = load_controller_config(ROOT / "configs/vehicle.yaml").output.tilt_max_deg
+    loose = _hovering_cascade(0.9, math.radians(own_tilt_deg + 10))
+    assert loose.tilt_max_deg == own_tilt_deg and not loose.tilt_bound_by_extra  # the controller's own limit
     tight = _hovering_cascade(0.3, math.radians(10))
     assert tight.tilt_max_deg == 10.0 and tight.tilt_bound_by_extra
     cmd = control_step(tight, _est([0, 0, -5.0]), Reference.hold([0, 0, 1]), 0.01, True)  # far below: full thrust

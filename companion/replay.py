@@ -1,7 +1,7 @@
 """Replay a daemon MCAP log through the controller and compare (``companion replay``).
 
 The controller is rebuilt from the file's own ``config`` metadata (the controller YAML text and
-the failsafe limits, folded in as the daemon does: `companion.daemon.app.daemon_cascade`),
+the failsafe limits, folded in as the daemon does: `companion.daemon.loop.daemon_cascade`),
 restored from the file's first ``/controller/snapshot`` (W_hat, eps_hat after loop ``seq``), and
 stepped through every later loop record that computed a command (`LoopRecord.control`), with the
 recorded estimate, reference, adaptation flag and period. The recorded ``u_p``, ``thrust_norm``
@@ -24,9 +24,8 @@ def replay(path: str) -> dict:
     from companion.config import parse_controller_config
     from companion.control.cascade import Reference
     from companion.control.neural_fxsmc import NeuralFxSMCState
-    from companion.daemon.app import daemon_cascade
     from companion.daemon.estimate import EstimateState
-    from companion.daemon.loop import control_step
+    from companion.daemon.loop import control_step, daemon_cascade
     from companion.daemon.recorder import loop_records, read_mcap
 
     c = read_mcap(path)

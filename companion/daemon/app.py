@@ -28,7 +28,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from companion.control.cascade import PositionCascade, Reference
+from companion.control.cascade import Reference
 from companion.control.neural_fxsmc import NeuralFxSMCState
 from companion.daemon import modes
 from companion.daemon import preflight as pf
@@ -37,7 +37,7 @@ from companion.daemon.control_socket import ControlSocket
 from companion.daemon.estimate import Estimate, EstimateState
 from companion.daemon.inputs import Inputs
 from companion.daemon.link import Link
-from companion.daemon.loop import FixedRateScheduler, control_step
+from companion.daemon.loop import FixedRateScheduler, control_step, daemon_cascade
 from companion.daemon.modes import CONTROLLING, Failsafe, Mode
 from companion.daemon.recorder import Recorder
 from companion.daemon.records import LoopControl, LoopRecord
@@ -60,12 +60,6 @@ UNUSED_STREAMS = (105, 30, 74, 331)
 #: The GIL hand-over interval while the recorder thread encodes (Python's default 5 ms would
 #: let one JSON/zstd burst of the writer thread delay a 4 ms period by a whole interval).
 SWITCH_INTERVAL_S = 0.0005
-
-
-def daemon_cascade(controller, thrust_max_norm: float, tilt_max_deg: float) -> PositionCascade:
-    """The daemon's position cascade: the controller's limits with ``failsafe.thrust_max_norm`` and
-    ``failsafe.tilt_max_deg`` folded in (the tighter applies; companion.control.cascade)."""
-    return PositionCascade(controller, thrust_max=thrust_max_norm, tilt_max_deg=tilt_max_deg)
 
 
 class Daemon(Inputs):

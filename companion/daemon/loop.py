@@ -25,6 +25,7 @@ from typing import Awaitable, Callable
 
 import numpy as np
 
+from companion.config import ControllerConfig
 from companion.control.cascade import AttitudeTarget, PositionCascade, Reference
 from companion.daemon.estimate import EstimateState
 from companion.frames import q_ned_frd_from_q_enu_flu, quat_from_euler, quat_mul
@@ -39,6 +40,12 @@ class Command:
     thrust_norm: float
     finite: bool
     target: AttitudeTarget
+
+
+def daemon_cascade(controller: ControllerConfig, thrust_max_norm: float, tilt_max_deg: float) -> PositionCascade:
+    """The daemon's position cascade: the controller's limits with ``failsafe.thrust_max_norm`` and
+    ``failsafe.tilt_max_deg`` folded in (the tighter applies; companion.control.cascade)."""
+    return PositionCascade(controller, thrust_max=thrust_max_norm, tilt_max_deg=tilt_max_deg)
 
 
 def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, dt_s: float, adapt: bool) -> Command:

@@ -9,7 +9,7 @@ fields sit beside the loop's (one flat object, as Foxglove plots it), non-finite
 
 `from_dict` reads any ``/loop`` object written since the first daemon: a missing field takes
 its default (``NaN`` for numbers and vectors), a ``null`` reads as ``NaN``, and the control part
-is present when ``u_p`` is.
+is present when any of its fields is (the daemon writes them all or none).
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ class LoopRecord:
     def from_dict(cls, m: Mapping[str, Any]) -> "LoopRecord":
         """Read one recorded ``/loop`` object (module docstring: tolerant of older records)."""
         control = None
-        if "u_p" in m:
+        if any(name in m for name in _CONTROL_NAMES):
             control = LoopControl(**{name: _read(m, name, kind) for name, kind in _CONTROL_KINDS.items()})
         return cls(**{name: _read(m, name, kind) for name, kind in _LOOP_KINDS.items()}, control=control)
 

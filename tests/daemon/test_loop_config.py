@@ -14,8 +14,7 @@ from companion.control.cascade import PositionCascade, Reference
 from companion.daemon.config import load_daemon_config
 from companion.daemon.estimate import EstimateState
 from companion.frames import euler_from_quat, q_enu_flu_from_q_ned_frd
-from companion.daemon.app import daemon_cascade
-from companion.daemon.loop import FixedRateScheduler, control_step
+from companion.daemon.loop import FixedRateScheduler, control_step, daemon_cascade
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SITL = ROOT / "configs/daemon/sitl.yaml"

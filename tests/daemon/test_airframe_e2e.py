@@ -349,11 +349,13 @@ def test_hold_has_no_sustained_oscillation(flight, name):
 #: setpoint the integrator holds on average, never 2 s within 5 cm. That part of the error is the loop's
 #: gust rejection, set by its crossover, which the 45 deg phase-margin floor bounds to ~2 rad/s: on the
 #: linearised loop the gust RMSE is 0.100-0.116 m along the whole feasible frontier (scripts/tune_position.py),
-#: and PX4's own position gains, 11 deg below the floor, reach 0.073 m. Not reachable within the floors.
+#: and PX4's own position gains, judged as flown (with MPC_XY_VEL_D_ACC on the measured acceleration: 42.9 deg at
+#: the floors, 33.9 without it), reach 0.069 m: not 5 cm either. Not reachable within the floors (issue 9's
+#: re-check, README "Robustness sweep": no gain point of the paper's law within 45 deg does it).
 GUST_BOUND = pytest.mark.xfail(strict=True, reason=(
     "gust-driven: two 0.5 N gusts in the jump hold's judged window give 7.2-9.5 cm RMSE (9.5 with the camera world 30 deg off) and no 2 s within 5 cm; "
     "gust rejection is set by the crossover, bounded to ~2 rad/s by the 45 deg phase-margin floor (linearised "
-    "loop: 0.10-0.12 m gust RMSE on the whole feasible frontier; PX4's own gains, at 34 deg, 0.073 m)"))
+    "loop: 0.10-0.12 m gust RMSE on the whole feasible frontier; PX4's own gains, at 42.9 deg with their acceleration term, 0.069 m)"))
 HOLDS_GUSTED_JUMP = [pytest.param(n, marks=GUST_BOUND) if n == "jump" else n for n in HOLDS]
 TRANSIENT_HOLDS_GUSTED_JUMP = [pytest.param(n, marks=GUST_BOUND) if n == "jump" else n for n in TRANSIENT_HOLDS]
 

@@ -37,13 +37,9 @@ from typing import Callable
 
 import numpy as np
 
-from sitl_mock.world.px4_like import (
-    AttitudeLoop,
-    HoverThrustParams,
-    PositionControl,
-    PositionGains,
-    RateControl,
-)
+from sitl_mock.world.inner_loop import InnerLoop
+from sitl_mock.world.px4_like import RateControl
+from sitl_mock.world.px4_position import HoverThrustParams, PositionControl, PositionGains
 from companion.frames import euler_from_quat, quat_from_euler, wrap_pi
 from sitl_mock.estimator import Estimate
 from sitl_mock.modes import (
@@ -160,9 +156,10 @@ class Autopilot:
         self.params = params
         self.notify = notify
         self.thrust_n_from_norm = thrust_n_from_norm
-        self.att_loop = AttitudeLoop(inertia_kg_m2, torque_limit_nm=max_torque_nm)
+        # attitude target -> torques: PX4's attitude P + rate PID, or the paper's AttitudeNeuralFxSMC if given
+        self.inner = (InnerLoop.px4(inertia_kg_m2, max_torque_nm) if attitude_neural is None
+                      else InnerLoop.paper(attitude_neural))
         self.rate_loop = RateControl(inertia_kg_m2, torque_limit_nm=max_torque_nm)
-        self.attitude_neural = attitude_neural  # AttitudeNeuralFxSMC or None
         self.pos_ctrl = self._new_pos_ctrl()
         self.armed = False
         self.terminated = False
@@ -300,7 +297,7 @@ class Autopilot:
         self._taken_off = False
         self._auto_disarm_since = None
         self._manual_lost_at_arming = self.manual_control_lost(t_s)
-        self.att_loop.reset()
+        self.inner.reset()
         self.rate_loop.reset()
         self.pos_ctrl.reset()
         self.notify(6, "Armed by external command")
@@ -528,12 +525,8 @@ class Autopilot:
             if run_position or self._pos_t is None:
                 self._att_sp = self._position_modes(t_s, est)
             q_d, thrust = self._att_sp.q_d_enu_flu, self._att_sp.thrust_norm
-        if self.attitude_neural is not None:
-            cmd = self.attitude_neural.step(est.q_enu_flu, est.omega_flu_rad_s, euler_from_quat(q_d), dt_s,
-                                            adapt=not self.landed)
-            return self._out(thrust, cmd.torque_flu_nm, q_d, np.zeros(3))
         yaw_ff = sp.yaw_rate_enu_rad_s if nav == Nav.OFFBOARD else 0.0
-        out = self.att_loop.step(est.q_enu_flu, est.omega_flu_rad_s, q_d, dt_s, self.landed, yaw_ff)
+        out = self.inner.step(est.q_enu_flu, est.omega_flu_rad_s, q_d, dt_s, self.landed, yawspeed_ff_rad_s=yaw_ff)
         return self._out(thrust, out.torque_flu_nm, q_d, out.rate_sp_flu_rad_s)
 
     def _out(self, thrust_norm: float, torque, q_d, rate_sp) -> ControlOutput:

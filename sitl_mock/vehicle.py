@@ -55,8 +55,9 @@ from sitl_mock.estimator import MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_NED, Estima
 from sitl_mock.links import Link, interval_us
 from sitl_mock.modes import PREVENT_ARM, REQUIREMENTS, Nav, nav_from_request, nav_name
 from sitl_mock.params import ParamError, ParamStore, decode_value, encode_value
-from sitl_mock.world.plant import Wrench
-from sitl_mock.world.scenario import GustSpec, Scenario, ScenarioError, WindDisturbance, WindSpec, load_scenario
+from sitl_mock.world.body import Wrench
+from sitl_mock.world.disturbances import GustSpec, WindDisturbance, WindSpec
+from sitl_mock.world.scenario import Scenario, ScenarioError, load_scenario
 
 #: The airframe flown without ``--scenario``: the paper's Sec IV vehicle with a real F450 rotor's
 #: inertia. The paper's J_r = 0.016 kg m^2 (about J_x) makes the rigid body's gyroscopic coupling
@@ -94,7 +95,7 @@ class Battery:
 class RuntimeWind:
     """Wind switched on, changed or off in flight by the control endpoint's ``set_wind``.
 
-    The model is the scenario's (:class:`sitl_mock.world.scenario.WindDisturbance`: force
+    The model is the scenario's (:class:`sitl_mock.world.disturbances.WindDisturbance`: force
     ``drag_n_s_m * (v_wind - v)``, seeded 1-cos gusts along the steady direction), stated in the
     force it puts on a vehicle at rest: ``force_enu_n`` (N, world ENU) is the steady force
     (v_wind = force / drag), ``gust_n`` (N) the peak force a gust adds along it. The gusts are

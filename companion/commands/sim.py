@@ -7,6 +7,7 @@ import pathlib
 import sys
 
 from sitl_mock.world import offline as sim
+from sitl_mock.world.results import plot, report
 
 
 def register(subparsers) -> None:
@@ -41,8 +42,8 @@ def run(args) -> int:
         json.dump(result.summary(), sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
-        print(sim.report(result))
+        print(report(result))
     if args.plot is not None:
-        for path in sim.plot(result, args.plot):
+        for path in plot(result, args.plot):
             print(f"plot: {path}", file=sys.stderr)
     return 1 if result.metrics.diverged else 0

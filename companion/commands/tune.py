@@ -39,7 +39,7 @@ import numpy as np
 import yaml
 
 from sitl_mock.world import offline as sim
-from sitl_mock.world.offline import TUNED_DIR, load_tuned_config, read_overrides, tuned_path
+from sitl_mock.world.tuned import TUNED_DIR, load_tuned_config, read_overrides, tuned_path
 
 DEFAULT_SCENARIOS = ("hover_payload", "hover_wind", "hover_jumps", "large_setpoints")
 CHATTER_WEIGHT = 1e-3

@@ -44,7 +44,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-G_M_S2 = 9.8  # the plant's default gravity (sitl_mock.world.plant.PlantParams)
+G_M_S2 = 9.8  # the plant's default gravity (sitl_mock.world.airframe.PlantParams)
 J_F450_KG_M2 = (0.01676, 0.01676, 0.02314)
 LOADED_HOVER_MAX = 0.8
 WIND_DRAG_N_S_M = 0.35

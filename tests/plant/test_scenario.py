@@ -6,8 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from sitl_mock.world.plant import PlantState
-from sitl_mock.world.scenario import Scenario, ScenarioError, SensorModel, SensorSpec, load_scenario
+from sitl_mock.world.body import PlantState
+from sitl_mock.world.scenario import Scenario, ScenarioError, load_scenario
+from sitl_mock.world.sensors import SensorModel, SensorSpec
 
 
 @pytest.mark.parametrize("path", sorted(glob.glob("configs/scenarios/*.yaml")))

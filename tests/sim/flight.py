@@ -4,7 +4,7 @@ Every part is the product's own code, reduced to its timing:
 
 - the plant (``sitl_mock.world.plant`` via a ``sitl_mock.world.scenario`` dict: airframe, payload attached in
   flight, wind and gusts) at 1 kHz;
-- PX4's attitude P + rate PID (``sitl_mock.world.px4_like.AttitudeLoop``, tuned to the bare
+- PX4's attitude P + rate PID (``sitl_mock.world.inner_loop.InnerLoop.px4``, tuned to the bare
   airframe's inertia) at 250 Hz on the undelayed attitude, as mc_att_control / mc_rate_control
   run on the IMU (sitl_mock's inner_hz);
 - the position cascade (``PositionCascade``; normalized thrust mapped by the plant's thrust curve)
@@ -28,7 +28,7 @@ import numpy as np
 
 from companion.config import load_controller_config
 from companion.control.cascade import PositionCascade, Reference
-from sitl_mock.world.px4_like import AttitudeLoop
+from sitl_mock.world.inner_loop import InnerLoop
 from sitl_mock.world.scenario import Scenario
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -148,7 +148,7 @@ def fly(config=VEHICLE, airframe: dict = DEFAULT_AIRFRAME, legs: tuple[Leg, ...]
     snap = cascade.snapshot()
     h0 = hover_norm if hover_init is None else hover_init
     cascade.restore(replace(snap, eps_hat=np.array([0.0, 0.0, -h0])))  # daemon: -MPC_THR_HOVER
-    inner = AttitudeLoop(pp.inertia_kg_m2, torque_limit_nm=pp.max_torque_nm)
+    inner = InnerLoop.px4(pp.inertia_kg_m2, pp.max_torque_nm)
     rng = np.random.default_rng(seed)
     dt = 1.0 / PLANT_HZ
     inner_every, pos_every = PLANT_HZ // INNER_HZ, PLANT_HZ // POSITION_HZ

@@ -5,7 +5,7 @@ import pytest
 
 from companion.control.baselines import CSMC, CSMCNN, FxSMC, FxSMCGains, make
 from companion.control.cascade import AttitudeTarget, Reference
-from sitl_mock.world.offline import load_tuned_config
+from sitl_mock.world.tuned import load_tuned_config
 
 CFG = load_tuned_config()
 REF = Reference.hold([0.0, 0.0, 1.0])

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from sitl_mock.world.px4_like import (AttitudeControl, AttitudeGains, AttitudeLoop, HoverThrustParams, PositionControl,
-                                        RateControl, RateGains, body_z_to_attitude)
+from sitl_mock.world.px4_like import AttitudeControl, AttitudeGains, AttitudeLoop, RateControl, RateGains
+from sitl_mock.world.px4_position import HoverThrustParams, PositionControl, body_z_to_attitude
 from companion.frames import euler_from_quat, quat_from_euler
 from sitl_mock.world.plant import PlantParams, RigidBodyPlant
 

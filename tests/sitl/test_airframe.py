@@ -11,7 +11,8 @@ import pytest
 
 from sitl_mock.config import ConfigError, load_config, parse_config
 from sitl_mock.world.plant import PlantParams
-from sitl_mock.world.scenario import GustSpec, Scenario, WindDisturbance, WindSpec
+from sitl_mock.world.disturbances import GustSpec, WindDisturbance, WindSpec
+from sitl_mock.world.scenario import Scenario
 from sitl_mock.vehicle import DEFAULT_SCENARIO, Vehicle
 
 

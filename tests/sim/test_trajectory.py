@@ -1,7 +1,5 @@
 """Trajectories: velocity/acceleration consistent with position; spec validation."""
 
-import math
-
 import numpy as np
 import pytest
 

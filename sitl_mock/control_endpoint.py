@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sitl_mock.nav_states import nav_name
-from sitl_mock.world.plant import Wrench
-from sitl_mock.world.scenario import GustSpec, WindDisturbance, WindSpec
+from sitl_mock.world.body import Wrench
+from sitl_mock.world.disturbances import GustSpec, WindDisturbance, WindSpec
 
 if TYPE_CHECKING:
     from sitl_mock.vehicle import Vehicle

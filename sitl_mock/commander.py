@@ -10,8 +10,8 @@ PX4 sources followed (PX4-Autopilot main, files read at the commits named in doc
   VEHICLE_CMD_DO_SET_MODE -> UserModeIntention::change: any mode while disarmed, only a mode that
   can run while armed; a refused command is answered TEMPORARILY_REJECTED), arming allowed only
   if the current mode can run (HealthAndArmingChecks ``canArm``), modes flagged
-  ``mode_req_prevent_arming`` never arm; forced (21196) skips the checks; disarming in the air
-  is refused unless forced.
+  ``mode_req_prevent_arming`` never arm; a MAVLink arm command runs the checks even when forced
+  (21196 forces only a disarm); disarming in the air is refused unless forced.
 - Failsafe: :mod:`sitl_mock.failsafe` (run from :meth:`Commander.update`); land detection:
   :mod:`sitl_mock.land_detector`; mode requirements: :mod:`sitl_mock.nav_states`.
 - Stick override outside failsafes: COM_RC_OVERRIDE (bit 0 auto modes, bit 1 offboard).

@@ -7,7 +7,7 @@ clocks; frames: the estimator's local frame with ENU axes, FLU body.
 
 - Position, Altitude, Stabilized, Manual (FlightTaskManual*): sticks with a dead zone
   (MPC_HOLD_DZ 0.1): climb rate MPC_Z_VEL_MAX_UP / _DN, horizontal velocity MPC_VEL_MANUAL
-  (Position) or tilt up to 35 deg (Altitude, Stabilized), yaw rate MPC_MAN_Y_MAX; Stabilized and
+  (Position) or tilt up to 35 deg (Altitude, Stabilized, Manual), yaw rate MPC_MAN_Y_MAX; Stabilized and
   Manual thrust from the throttle stick (hover at mid-stick). Releasing a stick holds there.
 - Offboard: attitude + thrust (through the attitude loop), body rates + thrust (rate loop
   only), or position / velocity (through the position loop), as the setpoint says.

@@ -127,14 +127,32 @@ class Proc:
         return self.popen.wait()
 
 
-def _die_with_parent() -> None:
-    """In the child, before exec: SIGTERM when the process that started it dies, even by SIGKILL
-    (Linux ``prctl(PR_SET_PDEATHSIG)``), so a killed demo or test leaves nothing running."""
+def _prctl():
+    """libc's ``prctl``, resolved in this process (None where there is none, e.g. not Linux)."""
     import ctypes
 
-    PR_SET_PDEATHSIG = 1
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _prctl()
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the process that started it dies, even by SIGKILL
+    (Linux ``prctl(PR_SET_PDEATHSIG)``), so a killed demo or test leaves nothing running.
+    ``prctl`` is looked up beforehand, in the parent: a forked child of a threaded parent must
+    not load libraries (another thread may have held the loader's lock at the fork).
+
+    SIGINT goes back to its default action too: a shell starts background jobs with SIGINT
+    ignored, and an ignored signal stays ignored across exec, so a child started from one would
+    not see a Ctrl-C (:meth:`Proc.stop` with SIGINT) at all."""
+    if _PRCTL is not None:
+        _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def start(name: str, argv: list[str], log: pathlib.Path | None, *, env: dict | None = None,

@@ -12,6 +12,7 @@ import collections
 import contextlib
 import json
 import os
+import select
 import socket
 import threading
 import time
@@ -113,10 +114,11 @@ def test_serial_pty_at_921600_under_flight_load_loses_nothing(tmp_path):
         os.set_blocking(master, False)
 
         def read_master():
+            if not select.select([master], [], [], 0.05)[0]:  # until bytes arrive (or a tick, to see r.stop)
+                return b""
             try:
                 return os.read(master, 65536)
             except BlockingIOError:
-                time.sleep(0.001)
                 return b""
 
         def write_master(raw):
@@ -125,7 +127,7 @@ def test_serial_pty_at_921600_under_flight_load_loses_nothing(tmp_path):
                 try:
                     view = view[os.write(master, view):]
                 except BlockingIOError:
-                    time.sleep(0.0005)
+                    select.select([], [master], [], 0.05)  # until the pty can take more
 
         readers = {"daemon": _udp_reader(socks["daemon"]), "gcs": _udp_reader(socks["gcs"])}
         receivers = {"vehicle": Receiver(read_master), **{n: Receiver(r) for n, r in readers.items()}}

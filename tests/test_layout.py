@@ -136,12 +136,9 @@ def test_flight_path_imports_no_world_no_mavsdk_no_matplotlib_when_imported():
     assert bad == [], bad
 
 
-@pytest.mark.xfail(strict=False, reason="the `companion` CLI imports every command module at start-up, "
-                   "companion.commands.sim among them (sitl_mock.world), so `companion run` loads the world too; "
-                   "needs lazy sub-command loading in companion/cli.py")
 def test_the_daemon_process_loads_no_world_no_mavsdk_no_matplotlib():
     """What `companion run` loads before it flies: the CLI's parser with the run command."""
-    code = ("import json, sys; from companion import cli; cli.build_parser(); import companion.daemon.app; "
+    code = ("import json, sys; from companion import cli; cli.build_parser(['run', '--config', 'x']); import companion.daemon.app; "
             "print(json.dumps(sorted(sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     bad = [m for m in json.loads(out.stdout) if m.split(".")[0] in WORLD_AND_TOOLS]
@@ -168,16 +165,12 @@ def test_control_math_calls_no_open():
     assert bad == [], bad
 
 
-@pytest.mark.xfail(strict=False, reason="companion/control imports its config dataclasses from companion.config, "
-                   "which reads YAML files; the validate branch moves them to companion/control/params.py")
 def test_control_math_imports_no_io_transitively():
     chains = _closure(_package_modules("companion.control"))
     offenders = _offenders(chains, IO_MODULES)
     assert offenders == [], "\n".join(offenders)
 
 
-@pytest.mark.xfail(strict=False, reason="other branches of issue 11 split the rest (daemon/app.py, sitl_mock/vehicle.py, "
-                   "autopilot.py, sitl_mock/world/*); the lead removes this marker once they are merged")
 def test_no_module_above_450_lines():
     sizes = {str(f.relative_to(ROOT)): len(f.read_text().splitlines())
              for pkg in PACKAGES for f in sorted((ROOT / pkg).rglob("*.py"))}

@@ -32,7 +32,7 @@ goes through the same Sec III conversion and limits as Neural-FxSMC
   linear surface, the switching gain from the network and eps_hat for the bias, with the update
   laws of eq (19) with Xi = I (ds/de_dot = 1 for the linear surface); no m or g:
   ``u = -Lambda s - |W^T Phi| sign(s) - eps_hat``.
-- The PX4-style cascade lives in ``sitl_mock.world.px4_like`` (adapter in ``sitl_mock.world.offline``).
+- The PX4-style cascade lives in ``sitl_mock.world.px4_position`` (adapter in ``sitl_mock.world.controllers``).
 """
 
 from __future__ import annotations

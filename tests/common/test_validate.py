@@ -67,11 +67,11 @@ def _setting_classes():
     from companion.daemon import config as daemon_config
     from companion import missions
     from sitl_mock import config as mock_config
-    from sitl_mock.world import offline
+    from sitl_mock.world import loop_settings, sensors
 
     return [daemon_config.LinkConfig, daemon_config.VoConfig, daemon_config.FailsafeConfig,
             daemon_config.PreflightConfig, daemon_config.DaemonConfig, missions.Takeoff, missions.Limits,
-            mock_config.CameraConfig, mock_config.MockConfig, offline.VoSettings, offline.LoopSettings]
+            mock_config.CameraConfig, mock_config.MockConfig, sensors.VoSettings, loop_settings.LoopSettings]
 
 
 @pytest.mark.parametrize("cls", _setting_classes(), ids=lambda c: c.__name__)

@@ -10,7 +10,8 @@ import sys
 
 WORLD = pathlib.Path(__file__).resolve().parents[2] / "sitl_mock" / "world"
 ALLOWED_THIRD_PARTY = {"numpy", "yaml", "matplotlib"}
-ALLOWED_COMPANION = ("companion.control", "companion.frames", "companion.trajectory", "companion.config")
+ALLOWED_COMPANION = ("companion.control", "companion.frames", "companion.trajectory", "companion.config",
+                     "companion.validate")
 STDLIB_FORBIDDEN = {"asyncio", "socket", "selectors", "subprocess", "threading"}
 
 

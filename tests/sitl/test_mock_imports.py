@@ -24,6 +24,8 @@ IO = ("asyncio", "socket", "selectors", "time", "json", "yaml", "pymavlink", "mc
       "subprocess", "signal", "threading")
 COMPANION_SHARED = ("companion.frames", "companion.vo", "companion.daemon.vo_clock", "companion.control",
                     "companion.config", "companion.validate")
+#: ``sitl_mock.bench`` times the mock as a process: it starts it with the project's process tooling.
+TOOLING = {"bench.py": ("companion.procs", "companion.local_stack")}
 
 
 def imported(path: pathlib.Path) -> set[str]:
@@ -58,7 +60,7 @@ def test_the_mock_uses_only_the_companion_parts_both_ends_share():
     for path in sorted(MOCK.glob("*.py")):
         names = imported(path)
         wrong = sorted(n for n in names if (_within(n, ["companion"]) and n != "companion"
-                                            and not _within(n, COMPANION_SHARED))
+                                            and not _within(n, COMPANION_SHARED + TOOLING.get(path.name, ())))
                        or _within(n, ["mavsdk", "matplotlib"]))
         if wrong:
             bad[path.name] = wrong

@@ -34,7 +34,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping, Protocol, Sequence
+from typing import Any, Mapping, Protocol
+from typing import Sequence as Seq  # `Sequence` is the trajectory type below
 
 import numpy as np
 
@@ -206,7 +207,7 @@ _COMMON = {"type", "takeoff_s"}
 _TAKEOFF_S = Num(0.0, 600, unit="s")
 
 
-def from_spec(spec: Mapping[str, Any], start_enu_m: Sequence[float] = (0.0, 0.0, 0.0),
+def from_spec(spec: Mapping[str, Any], start_enu_m: Seq[float] = (0.0, 0.0, 0.0),
               where: str = "trajectory", source: str | None = None) -> Trajectory:
     """Build a trajectory from a mapping (scenario/mission YAML). ``start_enu_m``: where the
     vehicle starts (the take-off ramp begins there). Errors are ``companion.validate.ConfigError``
@@ -259,7 +260,7 @@ def _segments(r: Reader) -> list[Reader]:
     return r.items("segments")
 
 
-def _segment(sr: Reader, start_enu_m: Sequence[float], source: str | None) -> tuple[Any, float]:
+def _segment(sr: Reader, start_enu_m: Seq[float], source: str | None) -> tuple[Any, float]:
     seg = sr.data
     if seg.get("type") in ("sequence", None) or "takeoff_s" in seg:
         raise ConfigError(sr.where, seg, source=source,

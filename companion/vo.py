@@ -48,6 +48,11 @@ class VoDecodeError(ValueError):
     """A datagram that is not a valid VIO sample; the message says which field and why."""
 
 
+def all_finite(*arrays) -> bool:
+    """True when every element of every array is finite (no NaN, no inf)."""
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+
 @dataclass(frozen=True)
 class VoSample:
     """One VIO sample as the camera reports it, in the VIO world frame (z up) and camera FLU body."""
@@ -64,12 +69,7 @@ class VoSample:
 
     def is_finite(self) -> bool:
         """True when every pose, velocity and rate component is finite."""
-        return bool(
-            np.all(np.isfinite(self.p_vio_m))
-            and np.all(np.isfinite(self.q_vio_cam))
-            and np.all(np.isfinite(self.v_vio_m_s))
-            and np.all(np.isfinite(self.omega_cam_rad_s))
-        )
+        return all_finite(self.p_vio_m, self.q_vio_cam, self.v_vio_m_s, self.omega_cam_rad_s)
 
 
 def encode(sample: VoSample) -> bytes:

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import pathlib
 import pkgutil
 import sys
 from types import ModuleType
+from companion.commands._output import emit
 
 
 def discover(package: ModuleType) -> dict[str, ModuleType]:
@@ -46,11 +46,7 @@ def register_group(subparsers, command: str, help_text: str, package: ModuleType
 
 def _run(module: ModuleType, args: argparse.Namespace) -> int:
     result = module.run(args)
-    if args.json:
-        json.dump(result, sys.stdout, indent=2, sort_keys=False, default=float)
-        sys.stdout.write("\n")
-    else:
-        print(module.report(result))
+    emit(result, args.json, module.report, default=float)
     outdir = getattr(args, "plot", None)
     if outdir is not None:
         outdir.mkdir(parents=True, exist_ok=True)

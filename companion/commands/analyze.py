@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import pathlib
 import sys
 
 from companion import analysis
+from companion.commands._output import emit
 
 
 def register(subparsers) -> None:
@@ -24,11 +24,7 @@ def run(args) -> int:
         print(f"companion analyze: {exc}", file=sys.stderr)
         return 2
     m = analysis.metrics(rec)
-    if args.json:
-        json.dump(m, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(analysis.report(m))
+    emit(m, args.json, analysis.report)
     if args.plot is not None:
         for path in analysis.plot(rec, args.plot, name=args.run.stem):
             print(f"plot: {path}", file=sys.stderr)

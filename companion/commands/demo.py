@@ -26,6 +26,7 @@ import time
 
 from companion.local_stack import CAMERA_FRAME_YAW_DEG, Ports, start_stack
 from companion.procs import REPO, Stack, tail
+from companion.commands._output import emit
 
 
 def register(subparsers) -> None:
@@ -133,11 +134,7 @@ def run(args) -> int:
         summary.setdefault("problems", []).append(f"no flight record: {exc}")
     summary["wall_time_s"] = round(time.monotonic() - t_start, 1)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
-    if args.json:
-        json.dump(summary, sys.stdout, indent=2, default=str)
-        sys.stdout.write("\n")
-    else:
-        print(_report(summary))
+    emit(summary, args.json, _report, default=str)
     return 0 if error is None else 130 if interrupted else 1
 
 

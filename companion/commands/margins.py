@@ -16,12 +16,12 @@ configuration. Exit code 1 if a daemon file's margins fall below its floors.
 from __future__ import annotations
 
 import dataclasses
-import json
 import pathlib
 import sys
 
 from companion.config import ConfigError, load_controller_config, load_yaml
 from companion.control import margins as M
+from companion.commands._output import emit
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
@@ -128,9 +128,5 @@ def main(args) -> int:
     except ConfigError as exc:
         print(f"companion margins: configuration error: {exc}", file=sys.stderr)
         return 2
-    if args.json:
-        json.dump(results, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(report(results))
+    emit(results, args.json, report)
     return 1 if any(r.get("floors", {}).get("ok") is False for r in results) else 0

@@ -9,11 +9,11 @@ and labelled as such.
 
 from __future__ import annotations
 
-import json
 import sys
 
 from companion.config import ConfigError, SubsystemParams, load_controller_config
 from companion.control import settling
+from companion.commands._output import emit
 
 
 def register(subparsers) -> None:
@@ -77,9 +77,5 @@ def main(args) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"companion settle: {exc}", file=sys.stderr)
         return 2
-    if args.json:
-        json.dump(res, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(report(res))
+    emit(res, args.json, report)
     return 0

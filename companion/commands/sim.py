@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import pathlib
 import sys
 
 from sitl_mock.world import offline as sim
 from sitl_mock.world.results import plot, report
+from companion.commands._output import emit
 
 
 def register(subparsers) -> None:
@@ -38,11 +38,7 @@ def run(args) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"companion sim: {exc}", file=sys.stderr)
         return 2
-    if args.json:
-        json.dump(result.summary(), sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(report(result))
+    emit(result.summary() if args.json else result, args.json, report)
     if args.plot is not None:
         for path in plot(result, args.plot):
             print(f"plot: {path}", file=sys.stderr)

@@ -95,12 +95,22 @@ class NominalModel:
 
 
 class _Base:
-    def __init__(self, config: ControllerConfig, nominal: NominalModel | None):
+    """What the baselines share: the output limits, the nominal model, their gains (``GAINS()`` if none)."""
+
+    GAINS: type | None = None
+
+    def __init__(self, config: ControllerConfig, gains=None, nominal: NominalModel | None = None):
         out = config.output
         self.config = config
+        self.gains = gains if gains is not None or self.GAINS is None else self.GAINS()
         self.nominal = nominal or NominalModel.for_config(config)
         self.thrust_unit = THRUST_UNIT_LABEL[out.thrust_unit]
         self._limits = (out.thrust_min, out.thrust_max, math.tan(math.radians(out.tilt_max_deg)))
+
+    @staticmethod
+    def errors(p_enu_m, v_enu_m_s, ref: Reference) -> tuple[np.ndarray, np.ndarray]:
+        """Tracking error e = p - p_d (m) and its rate (m/s), ENU."""
+        return np.asarray(p_enu_m, float) - ref.p_enu_m, np.asarray(v_enu_m_s, float) - ref.v_enu_m_s
 
 
 @dataclass(frozen=True)
@@ -120,12 +130,13 @@ class FxSMCGains:
 class FxSMC(_Base):
     """FxSMC [14], reconstructed (module docstring). Nominal m and g; no adaptation."""
 
-    def __init__(self, config: ControllerConfig, gains: FxSMCGains = FxSMCGains(), nominal: NominalModel | None = None):
-        super().__init__(config, nominal)
-        g = gains
+    GAINS = FxSMCGains
+
+    def __init__(self, config: ControllerConfig, gains: FxSMCGains | None = None, nominal: NominalModel | None = None):
+        super().__init__(config, gains, nominal)
+        g = self.gains
         if not (g.p1 > 1 and 0 < g.p2 < 1 and g.eps0 > 0 and g.m3 > 1 and g.k > 0):
             raise ValueError(f"FxSMC gains {g}: need p1 > 1, 0 < p2 < 1, eps0 > 0, m3 > 1, k > 0")
-        self.gains = g
         self._l1 = (2 - g.p2) * g.eps0 ** (g.p2 - 1)
         self._l2 = (g.p2 - 1) * g.eps0 ** (g.p2 - 2)
 
@@ -139,8 +150,7 @@ class FxSMC(_Base):
 
     def step(self, p_enu_m, v_enu_m_s, ref: Reference, dt_s: float, adapt: bool = True) -> AttitudeTarget:
         g, nom = self.gains, self.nominal
-        e = np.asarray(p_enu_m, float) - ref.p_enu_m
-        ed = np.asarray(v_enu_m_s, float) - ref.v_enu_m_s
+        e, ed = self.errors(p_enu_m, v_enu_m_s, ref)
         beta, dbeta = self._beta(e)
         s = ed + g.a1 * sig(e, g.p1) + g.a2 * beta
         s_dot_wanted = reach_m1(s, g.k, g.m3)  # eq (8), M1
@@ -159,16 +169,14 @@ class CSMCGains:
 
 
 class CSMC(_Base):
-    """Conventional SMC [1] (module docstring). Nominal m and g; constant switching gain."""
+    """Conventional SMC [1] (module docstring). Nominal m and g; constant switching gain.
+    ``CSMC(config, gains=CSMCGains(), nominal=None)``."""
 
-    def __init__(self, config: ControllerConfig, gains: CSMCGains = CSMCGains(), nominal: NominalModel | None = None):
-        super().__init__(config, nominal)
-        self.gains = gains
+    GAINS = CSMCGains
 
     def step(self, p_enu_m, v_enu_m_s, ref: Reference, dt_s: float, adapt: bool = True) -> AttitudeTarget:
         g, nom = self.gains, self.nominal
-        e = np.asarray(p_enu_m, float) - ref.p_enu_m
-        ed = np.asarray(v_enu_m_s, float) - ref.v_enu_m_s
+        e, ed = self.errors(p_enu_m, v_enu_m_s, ref)
         s = ed + g.c * e
         u = nom.mass * (ref.a_enu_m_s2 + nom.gravity_m_s2 * E_Z - g.c * ed) - g.K * s - g.k_sw * np.sign(s)
         return attitude_target(u, ref.yaw_enu_rad, self._limits, self.thrust_unit, s, nom.hover)
@@ -179,7 +187,7 @@ class CSMCNN(_Base):
     gain, with the position config's RBF network, Lambda, rho1, rho2, varsigma."""
 
     def __init__(self, config: ControllerConfig, c: float = 1.0, seed: int | None = None):
-        super().__init__(config, None)
+        super().__init__(config)
         p = config.position
         self.c = float(c)
         self.rbf = RBFN(p.rbf, p.rbf.seed if seed is None else seed)
@@ -193,8 +201,7 @@ class CSMCNN(_Base):
         return self
 
     def step(self, p_enu_m, v_enu_m_s, ref: Reference, dt_s: float, adapt: bool = True) -> AttitudeTarget:
-        e = np.asarray(p_enu_m, float) - ref.p_enu_m
-        ed = np.asarray(v_enu_m_s, float) - ref.v_enu_m_s
+        e, ed = self.errors(p_enu_m, v_enu_m_s, ref)
         s = ed + self.c * e
         phi = self.rbf.features(e, ed, ref.p_enu_m)
         k4 = np.abs(phi @ self.w_hat)

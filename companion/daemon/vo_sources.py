@@ -38,6 +38,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from companion import vo
+from companion.daemon.config import VoConfig
 from companion.frames import (
     frd_to_flu,
     ned_to_enu,
@@ -46,6 +47,7 @@ from companion.frames import (
     quat_to_rot,
     rot_to_quat,
 )
+from companion.validate import default_of
 
 #: VIO world (x forward, y left, z up; read as north-west-up) -> ENU.
 R_ENU_VIO = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -94,12 +96,7 @@ class VoPose:
     pose_var_m2: float = math.nan  # position variance (m^2) from the sender, NaN if unknown
 
     def is_finite(self) -> bool:
-        return bool(
-            np.all(np.isfinite(self.p_enu_m))
-            and np.all(np.isfinite(self.q_enu_flu))
-            and np.all(np.isfinite(self.v_enu_m_s))
-            and np.all(np.isfinite(self.omega_flu_rad_s))
-        )
+        return vo.all_finite(self.p_enu_m, self.q_enu_flu, self.v_enu_m_s, self.omega_flu_rad_s)
 
     def record(self, accepted: bool, reason: str) -> dict:
         """The /vo MCAP record."""
@@ -256,8 +253,8 @@ def rotate_pose_yaw(pose: VoPose, yaw_rad: float) -> VoPose:
 class GateLimits:
     """What `VoGate` accepts: a jump larger than ``max_jump_m + max_speed_m_s * dt`` needs a reset."""
 
-    max_jump_m: float = 0.3
-    max_speed_m_s: float = 10.0
+    max_jump_m: float = default_of(VoConfig, "max_jump_m")  # declared once: vo.gate.* in the daemon config
+    max_speed_m_s: float = default_of(VoConfig, "max_speed_m_s")
     min_quality: int = 1
 
 

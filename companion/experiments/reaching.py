@@ -13,7 +13,6 @@ the plots use explicit Euler at 1 ms.
 
 from __future__ import annotations
 
-import math
 import pathlib
 
 import numpy as np

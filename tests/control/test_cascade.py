@@ -1,6 +1,5 @@
 """Sec III conversion, limits, frames and signs (closed loop on a point mass), attitude law."""
 
-import dataclasses
 import math
 
 import numpy as np

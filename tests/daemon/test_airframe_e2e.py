@@ -292,29 +292,32 @@ def transient(f: Flight, name: str) -> dict:
             "within_to_end_s": to_end, "hold_s": float(tt[-1])}
 
 
+def _md_table(header: list[str], rows: list[list[str]]) -> None:
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+
+
 def _print_table(f: Flight) -> None:
     print(f"\nlight_quad, flight {f.name}: ground truth over the last {EVAL_S:g} s of each hold "
           f"({', '.join(f'{k} {v:g} s' for k, v in HOLD_S.items())}) "
           f"(hover thrust bare {f.hover_bare:.3f}){'; ABORTED: ' + f.aborted if f.aborted else ''}; mock lost "
           f"{f.landed['lost_s'] if f.landed else float('nan'):.3f} s to load, daemon missed "
           f"{f.daemon_final['missed_deadlines'] if f.daemon_final else -1} deadlines):")
-    print("| hold | RMSE m | max err m | roll amp deg | pitch amp deg | osc Hz | mass kg | wind N min-max | eps_hat z |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for name in HOLDS:
-        if name in f.holds:
-            j = judge(f, name)
-            print(f"| {name} | {j['rmse_m']:.4f} | {j['max_err_m']:.4f} | {j['roll_amp_deg']:.2f} | "
-                  f"{j['pitch_amp_deg']:.2f} | {j['osc_hz']:.2f} | {j['mass_kg']:.3f} | "
-                  f"{j['wind_n'][0]:.2f}-{j['wind_n'][1]:.2f} | {j['eps_hat_z']:.3f} |")
+    _md_table(["hold", "RMSE m", "max err m", "roll amp deg", "pitch amp deg", "osc Hz", "mass kg", "wind N min-max",
+               "eps_hat z"],
+              [[name, f"{j['rmse_m']:.4f}", f"{j['max_err_m']:.4f}", f"{j['roll_amp_deg']:.2f}",
+                f"{j['pitch_amp_deg']:.2f}", f"{j['osc_hz']:.2f}", f"{j['mass_kg']:.3f}",
+                f"{j['wind_n'][0]:.2f}-{j['wind_n'][1]:.2f}", f"{j['eps_hat_z']:.3f}"]
+               for name in HOLDS if name in f.holds for j in [judge(f, name)]])
     print(f"transients (s after the event; re-settled: within {RMSE_MAX_M * 100:g} cm for {SETTLED_FOR_S:g} s; "
           f"then within {RMSE_MAX_M * 100:g} cm to the hold's end from):")
-    print("| hold | peak err m | peak x/y m | peak z m | peak at s | re-settled at s | within to end from s | hold s |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name in TRANSIENT_HOLDS:
-        if name in f.holds:
-            j = transient(f, name)
-            print(f"| {name} | {j['peak_m']:.4f} | {j['peak_xy_m']:.4f} | {j['peak_z_m']:.4f} | {j['peak_at_s']:.1f} | "
-                  f"{j['settle_s']:.1f} | {j['within_to_end_s']:.1f} | {j['hold_s']:.1f} |")
+    _md_table(["hold", "peak err m", "peak x/y m", "peak z m", "peak at s", "re-settled at s", "within to end from s",
+               "hold s"],
+              [[name, f"{j['peak_m']:.4f}", f"{j['peak_xy_m']:.4f}", f"{j['peak_z_m']:.4f}", f"{j['peak_at_s']:.1f}",
+                f"{j['settle_s']:.1f}", f"{j['within_to_end_s']:.1f}", f"{j['hold_s']:.1f}"]
+               for name in TRANSIENT_HOLDS if name in f.holds for j in [transient(f, name)]])
 
 
 def test_the_flight_is_what_it_claims(flight):

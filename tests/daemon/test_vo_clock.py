@@ -36,6 +36,13 @@ def _stream(clock, sender, t0_us, seconds, rate_hz=30.0, floor_us=300, jitter_us
     return out
 
 
+def _converged(s: Sender, t0_us: int, seconds: float) -> tuple[OneWayClock, int]:
+    """A one-way clock fed ``seconds`` of ``s``'s samples from ``t0_us``; returns it and the time after."""
+    c = OneWayClock()
+    _stream(c, s, t0_us, seconds)
+    return c, t0_us + int(seconds * 1_000_000)
+
+
 def test_one_way_maps_an_offset_of_hours_and_tracks_100_ppm():
     c = OneWayClock()
     s = Sender(r0_us=3 * HOUR_US + 123_456, ppm=100.0)
@@ -78,11 +85,8 @@ def test_one_way_clock_step_forward_is_never_mapped_into_the_future_and_is_reacq
 
 
 def test_one_way_single_stamp_ahead_is_clamped_and_ignored():
-    c = OneWayClock()
     s = Sender(HOUR_US, 0.0)
-    t0 = 1_000_000_000
-    _stream(c, s, t0, 5.0)
-    t = t0 + 5_000_000
+    c, t = _converged(s, 1_000_000_000, 5.0)
     mapped, ev = c.observe(s.stamp(t) + 3_000_000, t + 500)  # one sample stamped 3 s ahead
     assert mapped <= t + 500 and ev == ""
     mapped, ev = c.observe(s.stamp(t + 33_000), t + 33_500)
@@ -91,11 +95,8 @@ def test_one_way_single_stamp_ahead_is_clamped_and_ignored():
 
 def test_late_arrival_keeps_its_true_capture_time():
     """A sample delayed in transit is mapped to when it was captured, so its age shows the delay."""
-    c = OneWayClock()
     s = Sender(HOUR_US, 50.0)
-    t0 = 2_000_000_000
-    _stream(c, s, t0, 10.0)
-    t_cap = t0 + 10_000_000
+    c, t_cap = _converged(s, 2_000_000_000, 10.0)
     mapped, _ = c.observe(s.stamp(t_cap), t_cap + 400_000)  # 0.4 s in a queue
     assert abs(mapped - t_cap) < 2000
 

@@ -5,6 +5,7 @@ another clock, preflight's clock row."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import replace
 
@@ -39,16 +40,29 @@ def _odo(t_usec: int, x=0.0, yaw_frd=0.0, frame=MAV_FRAME_LOCAL_NED, child=MAV_F
                 estimator_type=4, quality=quality)
 
 
-def _mavlink_daemon(t):
-    cm = offline_daemon(t)
-    d, events = cm.__enter__()
-    d.cfg = replace(d.cfg, vo=replace(d.cfg.vo, source="mavlink"))
-    from companion.daemon.vo_intake import VoIntake
+@contextlib.contextmanager
+def _vo_daemon(t, sysid=None, **vo_settings):
+    """The offline daemon (clock ``t``) with its VO intake rebuilt for ``vo_settings``."""
+    with offline_daemon(t) as (d, events):
+        d.cfg = replace(d.cfg, vo=replace(d.cfg.vo, **vo_settings))
+        from companion.daemon.vo_intake import VoIntake
 
-    d.vo = VoIntake(d.cfg.vo, d.cfg.link.target_sysid)
-    d.estimate = type(d.estimate)()
-    d.gate = type(d.gate)(d.gate.limits)
-    return cm, d, events
+        d.vo = VoIntake(d.cfg.vo, d.cfg.link.target_sysid if sysid is None else sysid)
+        d.estimate = type(d.estimate)()
+        d.gate = type(d.gate)(d.gate.limits)
+        yield d, events
+
+
+def _mavlink_daemon(t):
+    """VO as ODOMETRY from the vehicle link."""
+    return _vo_daemon(t, source="mavlink")
+
+
+def _clock_row(d):
+    """The preflight row "VO clock" as the daemon would evaluate it now."""
+    from companion.daemon import preflight as pf
+
+    return next(ch for ch in pf.evaluate(d.preflight_inputs(), d.cfg.preflight) if ch.name == "VO clock")
 
 
 def _stream(d, t, sender_t0_us, seconds, rate_hz=30.0, ppm=100.0, latency_us=2000, **kw):
@@ -64,8 +78,7 @@ def _stream(d, t, sender_t0_us, seconds, rate_hz=30.0, ppm=100.0, latency_us=200
 
 def test_odometry_on_the_senders_clock_is_mapped_and_fresh():
     t = [5_000_000_000_000]  # our clock at 5000 s
-    cm, d, events = _mavlink_daemon(t)
-    try:
+    with _mavlink_daemon(t) as (d, events):
         _stream(d, t, sender_t0_us=3 * HOUR_US, seconds=35.0)  # a VIO booted 3 h ago, 100 ppm fast
         st = d.status()
         c = st["vo_clock"]
@@ -75,22 +88,15 @@ def test_odometry_on_the_senders_clock_is_mapped_and_fresh():
         assert abs(c["offset_s"] - (5000.0 - 3 * 3600.0 + 0.002 - 35.0 * 100e-6)) < 2e-4, c
         assert st["vo_age_s"] < 0.003 and st["vo_stale_samples"] == 0
         assert abs(c["drift_ppm"] - 100.0) < 20.0, c
-        from companion.daemon import preflight as pf
-
-        row = [ch for ch in pf.evaluate(d.preflight_inputs(), d.cfg.preflight) if ch.name == "VO clock"][0]
+        row = _clock_row(d)
         assert row.ok and "one-way" in row.value and "ppm" in row.value
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def test_preflight_clock_row_fails_before_convergence_and_a_late_sample_counts_stale():
     t = [1_000_000_000_000]
-    cm, d, events = _mavlink_daemon(t)
-    try:
+    with _mavlink_daemon(t) as (d, events):
         _stream(d, t, sender_t0_us=7 * HOUR_US, seconds=1.0)  # 1 s: fewer than 3 windows
-        from companion.daemon import preflight as pf
-
-        row = [ch for ch in pf.evaluate(d.preflight_inputs(), d.cfg.preflight) if ch.name == "VO clock"][0]
+        row = _clock_row(d)
         assert not row.ok
         _stream(d, t, sender_t0_us=7 * HOUR_US + 1_000_000, seconds=3.0)
         stale0 = d.vo_stale_samples
@@ -102,27 +108,21 @@ def test_preflight_clock_row_fails_before_convergence_and_a_late_sample_counts_s
         d.on_message(_wire(_odo(stamp)))
         assert d.vo_stale_samples == stale0 + 1
         assert d.status()["vo_stale_samples"] == stale0 + 1
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def test_sender_reboot_is_reacquired_without_a_stale_sample():
     t = [1_000_000_000_000]
-    cm, d, events = _mavlink_daemon(t)
-    try:
+    with _mavlink_daemon(t) as (d, events):
         _stream(d, t, sender_t0_us=2 * HOUR_US, seconds=5.0)
         _stream(d, t, sender_t0_us=3_000_000, seconds=2.0, reset=1)  # rebooted: clock from 3 s, new VIO world
         st = d.status()
         assert st["vo_stale_samples"] == 0 and st["vo_ok"], st
         assert st["vo_clock"]["reacquisitions"] == 1 and "vo_clock" in events
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def test_foreign_odometry_is_counted_and_ignored():
     t = [1_000_000_000_000]
-    cm, d, events = _mavlink_daemon(t)
-    try:
+    with _mavlink_daemon(t) as (d, events):
         for i in range(5):
             t[0] += 33_000_000
             d.on_message(_wire(_odo(t[0] // 1000, x=5.0), src=(1, 1)))  # the autopilot's own ODOMETRY
@@ -131,14 +131,11 @@ def test_foreign_odometry_is_counted_and_ignored():
         assert st["vo_clock"]["foreign_odometry"] == {"1/1": 5, "7/197": 5}
         assert d.estimate.last_pose is None and d.vo_rejects == 0  # nothing used, nothing judged
         assert events.count("vo_foreign") == 2
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def test_local_frd_heading_is_aligned_to_px4s_and_local_velocity_read():
     t = [1_000_000_000_000]
-    cm, d, events = _mavlink_daemon(t)
-    try:
+    with _mavlink_daemon(t) as (d, events):
         # VIO world heading arbitrary: the vehicle faces VIO x (FRD yaw 0) while PX4 says heading 30 deg (NED)
         msg = _wire(_odo(1_000, x=1.0, frame=MAV_FRAME_LOCAL_FRD, child=MAV_FRAME_LOCAL_FRD, v=(1.0, 0.0, 0.0)))
         d.on_message(msg)
@@ -157,14 +154,11 @@ def test_local_frd_heading_is_aligned_to_px4s_and_local_velocity_read():
         np.testing.assert_allclose(pose.v_enu_m_s[:2], pose.p_enu_m[:2], atol=1e-6)  # local-frame velocity, same axes
         assert math.isclose(pose.pose_var_m2, 0.0004, rel_tol=1e-5)
         assert pose.frame == "frd"
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def test_local_ned_is_not_rotated_and_bad_frames_are_rejected():
     t = [1_000_000_000_000]
-    cm, d, events = _mavlink_daemon(t)
-    try:
+    with _mavlink_daemon(t) as (d, events):
         d.link.vehicle = replace(d.link.vehicle, q_ned_frd=tuple(quat_from_euler(0, 0, 1.0)), attitude_t_s=t[0] * 1e-9)
         t[0] += 33_000_000
         d.on_message(_wire(_odo(1_000, x=1.0)))  # LOCAL_NED: north-referenced, used as it is
@@ -173,22 +167,13 @@ def test_local_ned_is_not_rotated_and_bad_frames_are_rejected():
         t[0] += 33_000_000
         d.on_message(_wire(_odo(34_000, frame=8)))  # MAV_FRAME_BODY_NED as a pose frame: not read
         assert d.vo_rejects == rej + 1
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def test_camera_datagrams_on_another_clock_are_mapped():
     t = [2_000_000_000_000]
-    cm = offline_daemon(t)
-    d, events = cm.__enter__()
-    try:
-        from companion.daemon.vo_intake import VoIntake
+    with _vo_daemon(t, sysid=1, udp_clock="sender") as (d, events):
         from companion.daemon.vo_sources import pose_from_datagram
 
-        d.cfg = replace(d.cfg, vo=replace(d.cfg.vo, udp_clock="sender"))
-        d.vo = VoIntake(d.cfg.vo, 1)
-        d.estimate = type(d.estimate)()
-        d.gate = type(d.gate)(d.gate.limits)
         t0 = t[0]
         for i in range(200 * 4):
             t_cap = t0 + i * 5_000_000
@@ -200,8 +185,6 @@ def test_camera_datagrams_on_another_clock_are_mapped():
         assert st["vo_ok"] and st["vo_clock"]["method"] == "one-way" and st["vo_clock"]["converged"]
         assert abs(st["vo_clock"]["offset_s"] - ((t0 / 1000 - 42) * 1e-6 + 0.003)) < 1e-4
         assert st["vo_clock"]["sender"] == "udp"
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def test_realign_at_engage_when_px4s_heading_moved_and_config_errors():

@@ -29,10 +29,9 @@ def _soak(seconds: float, reboot_at_s: float):
     tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=197)
     rx = mavlink2.MAVLink(None)
     t = [3_000_000_000_000]  # our CLOCK_MONOTONIC: 3000 s
-    cm, d, events = _mavlink_daemon(t)
     mono0_us = t[0] // 1000
     errors_ms, checks, stale_seen, rebooted = [], 0, 0, False
-    try:
+    with _mavlink_daemon(t) as (d, events):
         q_px4 = quat_from_euler(0.0, 0.0, 0.0)
         n = int(seconds * cfg.rate_hz)
         for i in range(n):
@@ -65,8 +64,6 @@ def _soak(seconds: float, reboot_at_s: float):
                 stale_seen = st["vo_stale_samples"]
         st = d.status()
         return st, np.array(errors_ms), checks, stale_seen, events
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def _check(seconds):

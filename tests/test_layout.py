@@ -126,15 +126,6 @@ def test_flight_path_imports_no_world_no_mavsdk_no_matplotlib_statically():
     assert not _offenders(chains, WORLD_AND_TOOLS), "\n".join(_offenders(chains, WORLD_AND_TOOLS))
 
 
-def test_flight_path_imports_no_world_no_mavsdk_no_matplotlib_when_imported():
-    code = "import json, sys; import companion.daemon.app; print(json.dumps(sorted(sys.modules)))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
-    loaded = json.loads(out.stdout)
-    assert "companion.daemon.app" in loaded
-    bad = [m for m in loaded if m.split(".")[0] in WORLD_AND_TOOLS]
-    assert bad == [], bad
-
-
 def test_the_daemon_process_loads_no_world_no_mavsdk_no_matplotlib():
     """What `companion run` loads before it flies: the CLI's parser with the run command."""
     code = ("import json, sys; from companion import cli; cli.build_parser(['run', '--config', 'x']); import companion.daemon.app; "

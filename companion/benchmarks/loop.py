@@ -32,6 +32,7 @@ HELP = "full daemon loop (VO decode, control step, send, record): us p50/p99, ji
 
 
 from companion.daemon.app import SWITCH_INTERVAL_S  # noqa: E402
+from companion.procs import free_udp_port  # noqa: E402
 
 
 def add_arguments(p) -> None:
@@ -89,19 +90,11 @@ class _Peer:
         self.sock.close()
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def _mavsdk_send_us(iterations: int) -> dict:
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.offboard.offboard import Attitude, Offboard
 
-    port = _free_port()
+    port = free_udp_port()
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
     try:
         result = sdk.add_any_connection(f"udpin://127.0.0.1:{port}")

@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import vo
 from companion.daemon.estimate import Estimate
+from companion.procs import free_udp_port
 from companion.frames import (
     enu_to_ned,
     euler_from_quat,
@@ -132,10 +133,7 @@ def test_estimate_rebases_on_reset_so_the_mission_frame_is_continuous():
 def test_udp_source_decodes_real_datagrams_and_reports_bad_ones():
     async def main():
         got, errors = [], []
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-        probe.close()
+        port = free_udp_port()
         src = await UdpVoSource.open("127.0.0.1", port, CameraMount.identity(), got.append, errors.append)
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         tx.sendto(vo.encode(_sample([1, 0, 0], [1, 0, 0, 0], seq=7)), ("127.0.0.1", port))

@@ -88,6 +88,12 @@ class Daemon(Inputs):
         self.mode_t0_ns = clock_ns()
         self.last_request_ns = 0
         self.land_seen = False  # PX4 has reported AUTO.LAND since the last LAND request
+        # land/abort always win over a pending engage (control_socket.ControlSocket.engage / land)
+        self.abort_gen = 0  # bumped by every land/abort request; a pending engage that sees it change stops
+        self.abort_why = ""  # the last land/abort request ("land requested")
+        self.engage_pending: str | None = None  # what a pending engage awaits (None: no engage pending)
+        self.arm_requested_ns: int | None = None  # when this engage sent ARM (companion.daemon.modes)
+        self.abort_guard_until_ns = 0  # until then a vehicle reporting armed in idle is landed (modes._idle)
         self.vo_times: deque = deque(maxlen=400)
         self.vo_rejects = 0
         self.vo_stale_since_ns: int | None = None

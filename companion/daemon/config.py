@@ -104,6 +104,8 @@ class FailsafeConfig:
 @dataclass(frozen=True)
 class PreflightConfig:
     override: bool = setting(Flag(), False)
+    #: may a control-socket client send ``engage`` with ``override_preflight: true``? (default: no)
+    client_override: bool = setting(Flag(), False)
     params: Mapping[str, tuple] = field(default_factory=lambda: dict(DEFAULT_PARAM_RULES))
     yaw_tolerance_deg: float = setting(Num(0.5, 45), 5.0)
     min_vo_rate_hz: float = setting(Num(1, 1000), 30.0)

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from companion.daemon import modes
 from companion.daemon import preflight as pf
 from companion.daemon.modes import CONTROLLING, Mode
 from companion.daemon.vo_intake import yaw_enu_of_q_ned_frd
@@ -67,11 +68,48 @@ class ControlSocket:
             os.unlink(unix_path)
 
     async def engage(self, req: dict) -> dict:
+        """The engage sequence: checks, preflight (parameter reads), then ``engaging``.
+
+        It awaits the vehicle (parameter reads, a VO re-base), and a ``land`` / ``abort`` may arrive
+        meanwhile on another connection: that request always wins. Each one bumps
+        ``Daemon.abort_gen``; the sequence checks it (and the mode) after every await and stops with
+        an ``engage_cancelled`` event instead of going on to request OFFBOARD and arm. One engage
+        at a time: a second one while the first awaits is refused."""
         d = self.d
         if d.mode in (Mode.ENGAGING, Mode.ENGAGED):
             return {"ok": True, "detail": f"already {d.mode}"}
         if d.mode == Mode.LANDING:
             return {"ok": False, "error": "landing: wait until the vehicle has landed and disarmed"}
+        if d.engage_pending is not None:
+            return {"ok": False, "error": f"engage already in progress (awaiting {d.engage_pending})"}
+        gate = self._engage_gate(req)
+        if gate is not None:
+            return {"ok": False, "error": gate}
+        d.engage_pending = "its checks"
+        try:
+            return await self._engage(req, d.abort_gen, d.mode)
+        finally:
+            d.engage_pending = None
+
+    def _engage_gate(self, req: dict) -> str | None:
+        """Why ``req`` may not override a failed preflight, or None."""
+        if req.get("override_preflight") is True and not self.d.cfg.preflight.client_override:
+            return ("override_preflight refused: the daemon's config does not allow clients to override a failed "
+                    "preflight (preflight.client_override: false)")
+        return None
+
+    def _cancelled(self, gen: int, mode0: Mode, stage: str) -> dict | None:
+        """An abort arrived (or the mode changed) while the engage awaited ``stage``: the reply, else None."""
+        d = self.d
+        if d.abort_gen == gen and d.mode == mode0:
+            return None
+        why = d.abort_why if d.abort_gen != gen else f"mode changed to {d.mode}"
+        if d.abort_gen == gen:  # a land/abort records its own engage_cancelled event
+            d.event("engage_cancelled", f"{why} while engage awaited {stage}")
+        return {"ok": False, "error": f"engage cancelled: {why} while engage awaited {stage}"}
+
+    async def _engage(self, req: dict, gen: int, mode0: Mode) -> dict:
+        d = self.d
         if not d.vehicle_link_ok():
             return {"ok": False, "error": f"no vehicle HEARTBEAT in the last {d.cfg.failsafe.heartbeat_timeout_s:g} s "
                                           "(failsafe.heartbeat_timeout_s)"}
@@ -83,12 +121,18 @@ class ControlSocket:
             if text:
                 d.event("vo_yaw_aligned", text)
                 resets = d.estimate.resets
+                d.engage_pending = "the VO re-base after the yaw alignment"
                 for _ in range(20):  # the next pose comes re-based (a VO reset); hold from there
                     await asyncio.sleep(0.05)
+                    if (stop := self._cancelled(gen, mode0, d.engage_pending)) is not None:
+                        return stop
                     if d.estimate.resets != resets:
                         break
                 est = d.estimate.state(d.clock_ns() // 1000)
+        d.engage_pending = "its preflight parameter reads"
         checks = await d.run_preflight()
+        if (stop := self._cancelled(gen, mode0, d.engage_pending)) is not None:
+            return stop
         failed = [c.name for c in checks if not c.ok]
         if failed and not (d.cfg.preflight.override or req.get("override_preflight") is True):
             d.event("engage_refused", "preflight failed: " + ", ".join(failed))
@@ -97,10 +141,13 @@ class ControlSocket:
             d.event("preflight_overridden", ", ".join(failed))
         if not d.eps_initialised:
             if "MPC_THR_HOVER" not in d.link.params:
+                d.engage_pending = "its MPC_THR_HOVER read"
                 try:
                     await d.link.read_param("MPC_THR_HOVER")
                 except TimeoutError:
                     pass
+                if (stop := self._cancelled(gen, mode0, d.engage_pending)) is not None:
+                    return stop
             d.init_eps_hat()
         takeoff = req.get("takeoff")
         if not d.link.vehicle.armed:
@@ -113,6 +160,7 @@ class ControlSocket:
         else:
             d.takeoff = None
         d.hold_here(est)
+        d.arm_requested_ns = None
         d.set_mode(Mode.ENGAGING, "requested" + (" (take-off)" if d.takeoff else " (in the air)"))
         return {"ok": True}
 
@@ -137,14 +185,35 @@ class ControlSocket:
         return {"ok": True, "started": False}
 
     def land(self, why: str) -> dict:
+        """``land`` / ``abort``: wins over everything engage does (`engage`). Armed: LAND. Disarmed
+        while an engage awaits its checks or streams (``engaging``): the engage is cancelled; if
+        it has sent ARM, a disarm follows and, for `modes.ABORT_GUARD_S`, a vehicle that still
+        reports armed (the ARM crossed the abort) is landed (companion.daemon.modes)."""
         d = self.d
+        d.abort_gen += 1
+        d.abort_why = why
+        cancelled = []
+        if d.engage_pending is not None:
+            cancelled.append(f"engage cancelled ({why} while it awaited {d.engage_pending})")
+        if d.mode == Mode.ENGAGING:
+            stage = "after ARM was sent" if d.arm_requested_ns is not None else "before ARM was sent"
+            cancelled.append(f"engage cancelled ({why} while engaging, {stage})")
+        for text in cancelled:
+            d.event("engage_cancelled", text)
         if not d.link.vehicle.armed:
+            detail = "vehicle disarmed: nothing to land"
             if d.mode in CONTROLLING:  # an engage (take-off) not armed yet: it must not go on to arm
                 d.pending_mission = None
+                if d.mode == Mode.ENGAGING and d.arm_requested_ns is not None:
+                    d.link.arm(False)  # an ARM in flight (acknowledged, not reported yet) is undone
+                    d.abort_guard_until_ns = d.clock_ns() + int(modes.ABORT_GUARD_S * 1e9)
+                    detail = "disarm sent (an ARM was in flight)"
                 d.set_mode(Mode.IDLE, f"{why} before the vehicle armed")
-            return {"ok": True, "detail": "vehicle disarmed: nothing to land"}
+            if cancelled:
+                detail = "; ".join([*cancelled, *([detail] if detail.startswith("disarm") else [])])
+            return {"ok": True, "detail": detail}
         d.command_land(why)
-        return {"ok": True}
+        return {"ok": True, **({"detail": "; ".join(cancelled)} if cancelled else {})}
 
     def status(self) -> dict:
         d = self.d

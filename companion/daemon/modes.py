@@ -39,6 +39,9 @@ if TYPE_CHECKING:
 
 #: How long `engaging` may wait for OFFBOARD and arming after the initial stream.
 ENGAGE_TIMEOUT_S = 10.0
+#: After an abort that cancelled an engage which had sent ARM: how long a vehicle that reports
+#: armed in ``idle`` (the ARM crossed the abort's disarm, or PX4 refused that disarm) is landed.
+ABORT_GUARD_S = 5.0
 
 
 class Mode(str, Enum):
@@ -95,7 +98,7 @@ def _engaging(d: Daemon, now_ns: int, est: EstimateState) -> None:
     elif not v.armed:
         if since_req_s > 1.0:
             d.link.arm(True)
-            d.last_request_ns = now_ns
+            d.arm_requested_ns = d.last_request_ns = now_ns
     else:
         if d.takeoff is not None:
             d.ref_source = TakeoffRamp(est.p_enu_m, est.yaw_enu_rad, d.takeoff["altitude_m"], d.takeoff["ramp_s"])
@@ -119,6 +122,12 @@ def _engaged(d: Daemon, now_ns: int, est: EstimateState) -> None:
         d.event("mission_start", json.dumps(spec))
 
 
+def _idle(d: Daemon, now_ns: int, est: EstimateState) -> None:
+    if now_ns < d.abort_guard_until_ns and d.link.vehicle.armed:
+        d.abort_guard_until_ns = 0
+        d.command_land(f"the vehicle reports armed {ABORT_GUARD_S:g} s or less after an abort: an ARM crossed it")
+
+
 def _until_disarmed(d: Daemon, now_ns: int, est: EstimateState) -> None:
     if not d.link.vehicle.armed:
         d.set_mode(Mode.IDLE, "vehicle disarmed")
@@ -136,8 +145,9 @@ def _landing(d: Daemon, now_ns: int, est: EstimateState) -> None:
         d.last_request_ns = now_ns
 
 
-#: mode -> what the loop checks in it each period (idle and shadow: nothing).
+#: mode -> what the loop checks in it each period (shadow: nothing; idle: the abort guard).
 TRANSITIONS: dict[Mode, Callable[[Daemon, int, EstimateState], None]] = {
+    Mode.IDLE: _idle,
     Mode.ENGAGING: _engaging,
     Mode.ENGAGED: _engaged,
     Mode.TAKEN_OVER: _until_disarmed,

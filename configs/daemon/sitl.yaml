@@ -38,7 +38,8 @@ failsafe:
   heartbeat_timeout_s: 3
 
 preflight:
-  override: false
+  override: false                    # true: a failed preflight never blocks engage (an event records it)
+  client_override: false             # true: a client may send engage with override_preflight: true
   yaw_tolerance_deg: 5
   min_vo_rate_hz: 30
   min_link_rate_hz: 10

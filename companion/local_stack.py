@@ -83,6 +83,7 @@ def daemon_overrides(*, link_port: int, camera_port: int, socket_port: int, rec_
         "vo.udp.port": camera_port,
         "socket.unix": None,
         "socket.tcp_port": socket_port,
+        "socket.tcp_allow": True,  # loopback TCP, no peer credentials: a local test/demo stack
         "recorder.dir": str(rec_dir),
         "checkpoint.path": str(checkpoint),
     }

@@ -14,14 +14,15 @@ its default and docs/daemon.md for meanings.
 
 from __future__ import annotations
 
+import grp
 import pathlib
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from companion.config import ControllerConfig, load_controller_config
 from companion.control.margins import Conditions, Floors
-from companion.validate import (Choice, ConfigError, Flag, Num, Reader, Text, Vec, default_of, load_yaml,
-                                 set_dotted, setting, sym)
+from companion.validate import (ALLOWED, Choice, ConfigError, Flag, Num, Reader, Text, Vec, Wording, default_of,
+                                 load_yaml, set_dotted, setting, sym)
 
 #: PX4 parameters `companion preflight` checks, with what a vision-only companion set-up needs.
 #: ("bits", mask): all bits of mask set; ("eq", v); ("in", (...)); ("range", lo, hi).
@@ -41,6 +42,29 @@ def _endpoint(url: str) -> None:
     from companion.daemon.link import parse_endpoint  # noqa: PLC0415 (link reads its limits from here)
 
     parse_endpoint(url)
+
+
+@dataclass(frozen=True)
+class GroupSpec:
+    """A Unix group: its name (resolved on this machine) or a numeric gid; ``null``: none. Read as the gid."""
+
+    doc: str = "a group name or a numeric gid"
+
+    def check(self, key: str, value: Any, wording: Wording = ALLOWED) -> int | None:
+        if value is None:
+            return None
+        if isinstance(value, int) and not isinstance(value, bool) or isinstance(value, str) and value.isdigit():
+            gid = int(value)
+            if not 0 <= gid < 2**31:
+                raise ConfigError(key, value, rule=f"{wording.verb} a gid 0..2147483647")
+            return gid
+        if not isinstance(value, str) or not value:
+            raise ConfigError(key, value, rule=f"{wording.verb} a group name or a numeric gid, or null")
+        try:
+            return grp.getgrnam(value).gr_gid
+        except KeyError:
+            raise ConfigError(key, value, rule=f"{wording.verb} a group that exists on this machine "
+                                               "(getent group) or a numeric gid") from None
 
 
 URL = Text(check_fn=_endpoint, doc="a pymavlink endpoint: udpin:HOST:PORT, udpout:HOST:PORT, tcp:..., /dev/tty...:BAUD")
@@ -142,6 +166,10 @@ class DaemonConfig:
     recorder_queue: int = setting(Num(16, 10**6, integer=True), 4096, key="recorder.queue")
     socket_unix: str | None = setting(Text(nullable=True), None, key="socket.unix")
     socket_tcp_port: int | None = setting(PORT, None, key="socket.tcp_port")
+    #: a TCP listener has no peer credentials (any local user can connect): only with this set
+    socket_tcp_allow: bool = setting(Flag(), False, key="socket.tcp_allow")
+    #: besides the daemon's own user, members of this group may use the Unix socket (file 0660 in it)
+    socket_group: int | None = setting(GroupSpec(), None, key="socket.group")
     checkpoint_path: str | None = setting(Text(nullable=True), None, key="checkpoint.path")
     checkpoint_interval_s: float = setting(Num(0.1, 60), 1.0, key="checkpoint.interval_s")
     watchdog: bool = setting(Flag(), True, key="systemd.watchdog")
@@ -245,6 +273,11 @@ def parse_daemon_config(raw: Any, path: pathlib.Path) -> DaemonConfig:
     if values["socket_unix"] is None and values["socket_tcp_port"] is None:
         sock = r.sub("socket")
         raise ConfigError("socket", dict(sock.data), "socket.unix (a path) or socket.tcp_port (loopback), or both", source)
+    if values["socket_tcp_port"] is not None and not values["socket_tcp_allow"]:
+        raise ConfigError("socket.tcp_allow", values["socket_tcp_allow"], source=source, rule=(
+            f"allowed true when socket.tcp_port is set ({values['socket_tcp_port']}): a TCP listener (127.0.0.1 only) "
+            "has no peer credentials, so any local user can command the vehicle; set socket.tcp_allow: true to "
+            "accept that, or use socket.unix alone"))
     r.done()
     return DaemonConfig(**values)
 

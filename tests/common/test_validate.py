@@ -134,7 +134,7 @@ def test_omitted_keys_read_as_the_declared_defaults(tmp_path):
 
     minimal = tmp_path / "d.yaml"
     minimal.write_text(yaml.safe_dump({"controller": str(ROOT / "configs/vehicle.yaml"),
-                                       "link": {"url": "udpin:127.0.0.1:14540"}, "socket": {"tcp_port": 0}}))
+                                       "link": {"url": "udpin:127.0.0.1:14540"}, "socket": {"tcp_port": 0, "tcp_allow": True}}))
     cfg = load_daemon_config(minimal)
     assert cfg.vo == VoConfig() and cfg.failsafe == FailsafeConfig()
     assert cfg.link == LinkConfig(url="udpin:127.0.0.1:14540")

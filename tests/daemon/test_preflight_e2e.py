@@ -25,7 +25,7 @@ def test_preflight_fails_on_wrong_param_and_yaw_misalignment(tmp_path):
         args = [PY, "-m", "companion", "preflight", "--config", str(ROOT / "configs/daemon/sitl.yaml"), "--json",
                 "--listen-s", "3",
                 "--set", f"link.url=udpin:127.0.0.1:{mock.api_remote}", "--set", f"vo.udp.port={mock.camera_port}",
-                "--set", "socket.unix=null", "--set", "socket.tcp_port=0",
+                "--set", "socket.unix=null", "--set", "socket.tcp_port=0", "--set", "socket.tcp_allow=true",
                 # the EV_CTRL rule is relaxed here so that the yaw check is what catches the mag heading
                 "--set", "preflight.params={EKF2_EV_CTRL: {bits: 3}}"]
         out = subprocess.run(args, capture_output=True, text=True, timeout=60, cwd=ROOT)

@@ -16,7 +16,8 @@ from tests.daemon.harness import free_udp_port
 async def _stop_in(mode: str, custom_mode: int, tmp_path) -> str:
     cfg = load_daemon_config(SITL, {
         "link.url": f"udpin:127.0.0.1:{free_udp_port()}", "vo.udp.port": free_udp_port(),
-        "recorder.dir": str(tmp_path), "socket.unix": None, "socket.tcp_port": 0, "checkpoint.path": None})
+        "recorder.dir": str(tmp_path), "socket.unix": None, "socket.tcp_port": 0, "socket.tcp_allow": True,
+        "checkpoint.path": None})
     d = Daemon(cfg)
     task = asyncio.create_task(d.run())
     while d.link is None or not d.scheduler.stats.loops:

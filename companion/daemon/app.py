@@ -42,7 +42,7 @@ from companion.daemon.modes import CONTROLLING, Failsafe, Mode
 from companion.daemon.recorder import Recorder
 from companion.daemon.records import LoopControl, LoopRecord
 from companion.daemon.systemd import Notifier, watchdog_every_loops
-from companion.daemon.vo_intake import VoIntake
+from companion.daemon.vo_intake import EventLimiter, VoIntake
 from companion.daemon.vo_sources import (
     CameraMount,
     GateLimits,
@@ -70,7 +70,7 @@ class Daemon(Inputs):
         self.clock_ns = clock_ns
         self.cascade = daemon_cascade(cfg.controller, cfg.failsafe.thrust_max_norm, cfg.failsafe.tilt_max_deg)
         self.estimate = Estimate()
-        self.gate = VoGate(GateLimits(cfg.vo.max_jump_m, cfg.vo.max_speed_m_s))
+        self.gate = VoGate(GateLimits.of(cfg.vo))
         self.mount = CameraMount.from_rpy_deg(cfg.vo.mount_rpy_deg, cfg.vo.mount_t_m)
         self.recorder = Recorder(cfg.recorder_dir, cfg.as_metadata(), prefix="companion",
                                  rotate_bytes=cfg.recorder_rotate_bytes, flush_interval_s=cfg.recorder_flush_interval_s,
@@ -93,6 +93,8 @@ class Daemon(Inputs):
         self.vo_stale_since_ns: int | None = None
         self.vo = VoIntake(cfg.vo, cfg.link.target_sysid)  # sender, clock mapping, yaw alignment
         self.vo_stale_samples = 0  # samples whose mapped capture time was older than vo_stale_s
+        self.vo_future_samples = 0  # samples whose mapped capture time was ahead of the arrival (vo.gate.max_future_s)
+        self._reset_events = EventLimiter()  # vo_reset_rejected events: at most one every 5 s
         self.vo_last_forwarded: VoPose | None = None
         self.notifier = Notifier()
         self.stop_event = asyncio.Event()
@@ -332,7 +334,8 @@ class Daemon(Inputs):
         await self.link.start()
         self._closers.append(self.link.close)
         if cfg.vo.source == "udp":
-            src = await UdpVoSource.open(cfg.vo.udp_host, cfg.vo.udp_port, self.mount, self.on_datagram, self.on_vo_error)
+            src = await UdpVoSource.open(cfg.vo.udp_host, cfg.vo.udp_port, self.mount, self.on_datagram, self.on_vo_error,
+                                         accept=self.vo_sender_ok)
             self._closers.append(src.close)
         elif cfg.vo.source == "mavlink" and cfg.vo.mavlink_url is not None:
             vio = Link(cfg.vo.mavlink_url, sysid=cfg.link.sysid, compid=cfg.link.compid, target_sysid=self.vo.sysid,

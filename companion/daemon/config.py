@@ -43,6 +43,23 @@ def _endpoint(url: str) -> None:
     parse_endpoint(url)
 
 
+def parse_host_port(text: str) -> tuple[str, int]:
+    """``"HOST:PORT"`` (an IPv4 address, port 1..65535) -> ``(host, port)``; ValueError saying what is allowed."""
+    import ipaddress  # noqa: PLC0415
+
+    host, sep, port = text.rpartition(":")
+    try:
+        ipaddress.IPv4Address(host)
+        ok = bool(sep) and port.isdigit() and 0 < int(port) < 65536
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(f"{text!r}: an IPv4 address and port, HOST:PORT with port 1..65535 (e.g. 127.0.0.1:14570)")
+    return host, int(port)
+
+
+#: a pinned peer address: null = the first sender seen
+PEER = Text(nullable=True, check_fn=parse_host_port, doc="HOST:PORT of the only accepted sender; null = the first seen")
 URL = Text(check_fn=_endpoint, doc="a pymavlink endpoint: udpin:HOST:PORT, udpout:HOST:PORT, tcp:..., /dev/tty...:BAUD")
 ID = Num(1, 255, integer=True, doc="MAVLink system/component id")
 PORT = Num(0, 65535, integer=True)
@@ -57,6 +74,12 @@ class LinkConfig:
     target_sysid: int = setting(ID, 1)
     target_compid: int = setting(ID, 1)
     odometry_rate_hz: float = setting(Num(10, 100, unit="Hz", doc="ODOMETRY forwarded to EKF2 (it wants 30-50)"), 40.0)
+    #: the vehicle's UDP address (HOST:PORT); null = pinned to the first address its sysid/compid speaks from
+    vehicle_address: str | None = setting(PEER, None)
+    #: read drain: at most this many datagrams / messages per event-loop turn, then the loop runs
+    rx_budget: int = setting(Num(1, 10000, integer=True, doc="frames read per event-loop turn"), 64)
+    #: ... and at most this long (ms) per turn
+    rx_budget_ms: float = setting(Num(0.1, 100.0, unit="ms"), 2.0)
     origin_lat_lon_alt: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
 
 
@@ -76,6 +99,16 @@ class VoConfig:
     mount_t_m: tuple[float, float, float] = setting(Vec(sym(1), broadcast=True), (0.0, 0.0, 0.0), key="mount.t_m")
     max_jump_m: float = setting(Num(0.01, 10), 0.3, key="gate.max_jump_m")
     max_speed_m_s: float = setting(Num(0.1, 50), 10.0, key="gate.max_speed_m_s")
+    #: a reset (new reset_counter) is accepted only with a jump of at most this from the last accepted pose
+    reset_max_jump_m: float = setting(Num(0.1, 1000, unit="m"), 10.0, key="gate.reset_max_jump_m")
+    #: ... and at least this long (capture time) after the previous accepted reset
+    reset_min_interval_s: float = setting(Num(0.0, 60.0, unit="s"), 1.0, key="gate.reset_min_interval_s")
+    #: a (mapped) capture time more than this ahead of the arrival is rejected
+    max_future_s: float = setting(Num(0.0, 0.1, unit="s"), 0.005, key="gate.max_future_s")
+    #: the camera's address (HOST:PORT): datagrams from anyone else are counted and dropped; null = the first sender
+    udp_sender: str | None = setting(PEER, None, key="udp.sender")
+    #: a first-seen (not configured) camera pin moves to a new sender after this much silence, never in flight
+    udp_repin_after_s: float = setting(Num(0.5, 3600, unit="s"), 2.0, key="udp.repin_after_s")
     # VO from real sources (issue 10): which clock the camera stamps, who sends ODOMETRY, yaw alignment
     #: monotonic (this machine's CLOCK_MONOTONIC) | sender (its own: mapped)
     udp_clock: str = setting(Choice(("monotonic", "sender")), "monotonic", key="udp.clock")
@@ -99,6 +132,10 @@ class FailsafeConfig:
     thrust_max_norm: float = setting(Num(0.1, 1.0), 0.9)
     tilt_max_deg: float = setting(Num(5.0, 60.0, unit="deg"), 35.0)
     heartbeat_timeout_s: float = setting(Num(0.5, 30), 3.0)
+    #: more than this share of the control deadlines of the last ``deadline_window_s`` missed -> deadline_action
+    deadline_miss_max_pct: float = setting(Num(1.0, 100.0, unit="%"), 25.0)
+    deadline_window_s: float = setting(Num(0.1, 10.0, unit="s"), 1.0)
+    deadline_action: str = setting(ACTION, "land")
 
 
 @dataclass(frozen=True)

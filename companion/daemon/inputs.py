@@ -1,6 +1,7 @@
 """What arrives at the daemon: VO poses (any source) and the vehicle's MAVLink messages.
 
-A pose is judged (capture time in the future or stale, then `VoGate`), recorded on ``/vo`` with
+Camera datagrams come from the pinned sender only (`vo_sender_ok`, ``vo.udp.sender``). A pose is
+judged (capture time more than ``vo.gate.max_future_s`` in the future, or stale, then `VoGate`), recorded on ``/vo`` with
 its source's clock mapping, and an accepted one updates the estimate and is forwarded to PX4 as
 ODOMETRY. MAVLink messages: ODOMETRY from the configured VIO sender (converted once), its
 TIMESYNC answers, PX4's position setpoint (shadow mode's reference) and the telemetry recorded on
@@ -14,6 +15,7 @@ import sys
 
 import numpy as np
 
+from companion.daemon.modes import CONTROLLING
 from companion.daemon.vo_intake import yaw_enu_of_q_ned_frd
 from companion.daemon.vo_sources import VoPose, odometry_problem
 from companion.frames import ned_to_enu
@@ -33,8 +35,10 @@ class Inputs:
         # failsafe blind) and, once accepted, make the gate reject every later, true pose
         now_us = self.clock_ns() // 1000
         age_s = (now_us - pose.capture_time_us) * 1e-6
-        if pose.capture_time_us > now_us + int(self.cfg.failsafe.vo_stale_s * 1e6):
-            accepted, reason = False, "capture time in the future"
+        if pose.capture_time_us > now_us + int(self.cfg.vo.max_future_s * 1e6):
+            self.vo_future_samples += 1
+            accepted, reason = False, (f"capture time {-age_s * 1e3:.1f} ms in the future "
+                                       f"(> vo.gate.max_future_s {self.cfg.vo.max_future_s:g})")
         elif age_s > self.cfg.failsafe.vo_stale_s:  # judged by the (mapped) capture time, not the arrival
             self.vo_stale_samples += 1
             accepted, reason = False, f"stale: captured {age_s:.3f} s ago (> vo_stale_s {self.cfg.failsafe.vo_stale_s:g})"
@@ -45,6 +49,8 @@ class Inputs:
         self.recorder.offer("/vo", rec)
         if not accepted:
             self.vo_rejects += 1
+            if reason.startswith("reset") and self._reset_events.due(now_us):
+                self.event("vo_reset_rejected", f"reset_counter {pose.reset_counter}: {reason}")
             return
         self.vo_times.append(pose.capture_time_us)
         if reason == "reset":
@@ -53,6 +59,14 @@ class Inputs:
         self.vo_last_forwarded = pose
         if self.link is not None:
             self.link.forward_odometry(pose, pose.pose_var_m2, force=reason == "reset")
+
+    def vo_sender_ok(self, addr) -> bool:
+        """`UdpVoSource`'s ``accept``: is a camera datagram from ``addr`` from the pinned sender?"""
+        on_ground = self.mode not in CONTROLLING and not (self.link is not None and self.link.vehicle.armed)
+        ok, text = self.vo.pin.check(addr, self.clock_ns() // 1000, may_repin=on_ground)
+        if text:
+            self.event("vo_sender" if ok else "vo_foreign_sender", text)
+        return ok
 
     def on_datagram(self, pose: VoPose) -> None:
         """A camera datagram's pose: its capture time mapped (``vo.udp.clock``), heading aligned if configured."""
@@ -98,9 +112,10 @@ class Inputs:
                     self.event("vo_clock", f"VIO {self.vo.sysid}/{self.vo.compid}: {ev}")
                 self._aligned_pose(pose)
                 return
-            if self.vo.foreign_odometry(msg):  # counted, ignored; one event per sender
+            if self.vo.foreign_odometry(msg, self.clock_ns() // 1000):  # counted (bounded), ignored; events limited
                 self.event("vo_foreign", f"ODOMETRY from {msg.get_srcSystem()}/{msg.get_srcComponent()} ignored "
-                                         f"(VO sender is {self.vo.sysid}/{self.vo.compid}: vo.mavlink.sysid/compid)")
+                                         f"(VO sender is {self.vo.sysid}/{self.vo.compid}: vo.mavlink.sysid/compid; "
+                                         f"{self.vo.foreign_total} ignored so far)")
         if t == "TIMESYNC" and self.cfg.vo.source == "mavlink" and self.vo.is_vio(msg):
             self.vo.timesync_answer(msg, self.clock_ns() // 1000)
         if t == "POSITION_TARGET_LOCAL_NED":

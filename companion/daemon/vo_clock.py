@@ -21,7 +21,10 @@ Two estimators, both fed by the caller with the local arrival time it measured:
   mapped capture time is never later than the arrival. Re-acquired (estimate restarted from the
   current sample) when the stamps go backwards by more than ``reorder_tolerance_s`` (a sender
   reboot: its clock restarts) or when ``jump_samples`` consecutive samples are more than
-  ``jump_s`` off the estimate (a clock step). Known limit: the fastest sample's latency is inside
+  ``jump_s`` off the estimate (a clock step). Once converged, a sample stamped more than
+  ``future_s`` ahead of the estimate is not allowed to lower the floor (one forged or faulty
+  stamp would otherwise shift every later mapping): it counts as an outlier and its mapped time
+  is returned ahead of its arrival, for the caller to reject. Known limit: the fastest sample's latency is inside
   the offset and cannot be observed one way, so mapped capture times are late by it (VO ages
   read young by that much; on loopback or USB it is well below a millisecond).
 
@@ -136,6 +139,9 @@ class OneWayLimits:
     reorder_tolerance_s: float = 0.2
     jump_s: float = 0.1
     jump_samples: int = 10
+    #: once converged, a sample stamped more than this ahead of the estimate (``vo.gate.max_future_s``)
+    #: is an outlier and is returned unclamped (ahead of its arrival), so the caller rejects it
+    future_s: float = 0.005
 
 
 class OneWayClock:
@@ -197,7 +203,8 @@ class OneWayClock:
             pred = self.predicted_offset_us(arrival_us)
             # before convergence a faster sample only lowers the floor (the first may have come late)
             faster_early = not self.converged and d < pred
-            if math.isfinite(pred) and abs(d - pred) > lim.jump_s * 1e6 and not faster_early:
+            ahead = self.converged and math.isfinite(pred) and d < pred - lim.future_s * 1e6
+            if math.isfinite(pred) and (abs(d - pred) > lim.jump_s * 1e6 or ahead) and not faster_early:
                 self._outliers += 1
                 if self._outliers >= lim.jump_samples:
                     event = (f"sender clock stepped {(pred - d) * 1e-6:+.3f} s for {self._outliers} samples: "
@@ -222,6 +229,8 @@ class OneWayClock:
         if self._outliers == 0:
             self._excess.append(d - pred)
         mapped = stamp_us + pred
+        if self._outliers and not event and mapped > arrival_us + lim.future_s * 1e6:
+            return int(mapped), event  # stamped ahead of the estimate: shown as such, not hidden at the arrival
         return int(min(mapped, arrival_us)), event
 
     @property
@@ -285,7 +294,9 @@ class VoClock:
         if event:
             self.last_event = event
         if self._timesync_ok():
-            mapped = int(min(stamp_us + self.timesync.offset_us, arrival_us))
+            mapped = int(stamp_us + self.timesync.offset_us)
+            if mapped <= arrival_us + self.one_way.limits.future_s * 1e6:  # ahead: left so, the caller rejects it
+                mapped = min(mapped, arrival_us)
         self._latency.append(arrival_us - mapped)
         return mapped, event
 

@@ -3,6 +3,11 @@
 - *Who*: ODOMETRY is taken only from the configured VIO sender (``vo.mavlink.sysid``, default the
   vehicle's; ``vo.mavlink.compid``, default 197 MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY); any other
   sender's ODOMETRY is counted per (sysid, compid) and ignored.
+- *Which address* (camera datagrams): the sender is pinned (``vo.udp.sender`` HOST:PORT, default
+  the first sender seen, `SenderPin`); a datagram from any other address is counted per address
+  (bounded) and dropped before it is decoded, with a ``vo_foreign_sender`` event at most every
+  `FOREIGN_EVENT_INTERVAL_S`. (MAVLink VO: the link pins the vehicle's address, and ODOMETRY is
+  taken only from the configured sysid/compid.)
 - *When*: the sender's stamp is mapped onto the companion's CLOCK_MONOTONIC by its
   `companion.daemon.vo_clock.VoClock` (TIMESYNC answers from the VIO component feed it too); camera
   datagrams are mapped the same way when ``vo.udp.clock: sender``.
@@ -23,7 +28,7 @@ from dataclasses import replace
 import numpy as np
 
 from companion.frames import euler_from_quat, wrap_pi
-from companion.daemon.vo_clock import VoClock
+from companion.daemon.vo_clock import OneWayLimits, VoClock
 from companion.daemon.vo_sources import VoPose, odometry_problem, pose_from_odometry, rotate_pose_yaw
 
 
@@ -35,6 +40,89 @@ def yaw_enu_of_q_ned_frd(q_ned_frd) -> float:
     return float(wrap_pi(math.pi / 2 - float(euler_from_quat(q / np.linalg.norm(q))[2])))
 
 
+#: Per-sender counters kept: the first senders are named, the rest are counted together (a flood
+#: of source ports must not grow the daemon's memory or its status reply).
+MAX_COUNTED_SENDERS = 16
+#: At most one ``vo_foreign_sender`` / ``vo_foreign`` event this often (the first at once).
+FOREIGN_EVENT_INTERVAL_S = 5.0
+
+
+class BoundedCounts(dict):
+    """``key -> count`` for at most `MAX_COUNTED_SENDERS` keys; later keys are added up under "other"."""
+
+    def add(self, key: str) -> int:
+        if key not in self and len(self) >= MAX_COUNTED_SENDERS:
+            key = "other"
+        self[key] = self.get(key, 0) + 1
+        return self[key]
+
+
+class EventLimiter:
+    """True at the first call and then at most once every ``interval_s`` (times in microseconds)."""
+
+    def __init__(self, interval_s: float = FOREIGN_EVENT_INTERVAL_S) -> None:
+        self.interval_us = int(interval_s * 1e6)
+        self._last_us: int | None = None
+        self.suppressed = 0  # calls since the last True
+
+    def due(self, now_us: int) -> bool:
+        if self._last_us is None or now_us - self._last_us >= self.interval_us:
+            self._last_us = now_us
+            return True
+        self.suppressed += 1
+        return False
+
+
+class SenderPin:
+    """The one address camera datagrams are accepted from: ``configured`` ("HOST:PORT") or, when
+    None, the first sender seen. Others are counted (bounded) and rejected.
+
+    A pin taken from the first sender (not a configured one) moves to a new sender only when the
+    pinned one has sent nothing for ``repin_after_s`` and the caller allows it (``may_repin``: the
+    daemon is not flying), so a camera driver restarted on a new source port is taken again on the
+    ground; in flight the pin never moves (a silent camera is the VO failsafe's case)."""
+
+    def __init__(self, configured: str | None = None, repin_after_s: float = 2.0) -> None:
+        from companion.daemon.config import parse_host_port  # noqa: PLC0415
+
+        self.pinned: tuple[str, int] | None = parse_host_port(configured) if configured else None
+        self.configured = configured is not None
+        self.repin_after_us = int(repin_after_s * 1e6)
+        self.rejected = BoundedCounts()
+        self.rejected_total = 0
+        self.repins = 0
+        self._last_ok_us: int | None = None
+        self._events = EventLimiter()
+
+    def check(self, addr, now_us: int, may_repin: bool = False) -> tuple[bool, str]:
+        """Is the datagram from ``addr`` (host, port) accepted? And an event text ("" if none is due)."""
+        addr = (str(addr[0]), int(addr[1]))
+        if self.pinned is None:
+            self.pinned, self._last_ok_us = addr, now_us
+            return True, f"camera sender pinned to {addr[0]}:{addr[1]} (the first sender; vo.udp.sender)"
+        if addr == self.pinned:
+            self._last_ok_us = now_us
+            return True, ""
+        silent = self._last_ok_us is None or now_us - self._last_ok_us >= self.repin_after_us
+        if may_repin and not self.configured and silent:
+            old, self.pinned, self._last_ok_us = self.pinned, addr, now_us
+            self.repins += 1
+            return True, (f"camera sender re-pinned to {addr[0]}:{addr[1]}: {old[0]}:{old[1]} silent for "
+                          f"{self.repin_after_us * 1e-6:g} s while not flying")
+        self.rejected_total += 1
+        self.rejected.add(f"{addr[0]}:{addr[1]}")
+        if self._events.due(now_us):
+            text = (f"datagram from {addr[0]}:{addr[1]} dropped: the camera is {self.pinned[0]}:{self.pinned[1]} "
+                    f"({self.rejected_total} dropped so far)")
+            return False, text
+        return False, ""
+
+    def stats(self) -> dict:
+        return {"pinned": None if self.pinned is None else f"{self.pinned[0]}:{self.pinned[1]}",
+                "configured": self.configured, "repins": self.repins,
+                "rejected_total": self.rejected_total, "rejected": dict(self.rejected)}
+
+
 class VoIntake:
     """Sender filter, clock mapping and yaw alignment for one configured VO source (``cfg``: VoConfig)."""
 
@@ -43,8 +131,11 @@ class VoIntake:
         self.sysid = cfg.mavlink_sysid if cfg.mavlink_sysid is not None else vehicle_sysid
         self.compid = cfg.mavlink_compid
         identity = cfg.source == "replay" or (cfg.source == "udp" and cfg.udp_clock == "monotonic")
-        self.clock = VoClock("identity" if identity else "sender")
-        self.foreign: dict[str, int] = {}  # "sysid/compid" -> ODOMETRY ignored
+        self.clock = VoClock("identity" if identity else "sender", OneWayLimits(future_s=cfg.max_future_s))
+        self.foreign = BoundedCounts()  # "sysid/compid" -> ODOMETRY ignored (bounded)
+        self.foreign_total = 0
+        self._foreign_events = EventLimiter()
+        self.pin = SenderPin(cfg.udp_sender, cfg.udp_repin_after_s)  # camera datagrams: one sender
         self.yaw_align_rad: float | None = None
         self.align_resets = 0  # added to reset_counter: a re-alignment is a new VO frame for PX4
 
@@ -52,11 +143,15 @@ class VoIntake:
     def is_vio(self, msg) -> bool:
         return msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid
 
-    def foreign_odometry(self, msg) -> bool:
-        """Count an ODOMETRY from someone else; True the first time that sender is seen."""
+    def foreign_odometry(self, msg, now_us: int = 0) -> bool:
+        """Count an ODOMETRY from someone else; True when an event is due: the first time one of the
+        first `MAX_COUNTED_SENDERS` senders is seen, else at most once every `FOREIGN_EVENT_INTERVAL_S`."""
         key = f"{msg.get_srcSystem()}/{msg.get_srcComponent()}"
-        self.foreign[key] = self.foreign.get(key, 0) + 1
-        return self.foreign[key] == 1
+        self.foreign_total += 1
+        new_named = key not in self.foreign and len(self.foreign) < MAX_COUNTED_SENDERS
+        self.foreign.add(key)
+        due = self._foreign_events.due(now_us)
+        return new_named or due
 
     # ------------------------------------------------------------------ when
     def timesync_answer(self, msg, now_us: int) -> None:
@@ -118,4 +213,6 @@ class VoIntake:
         out["sender"] = f"{self.sysid}/{self.compid}" if self.cfg.source == "mavlink" else self.cfg.source
         out["yaw_align_deg"] = None if self.yaw_align_rad is None else round(math.degrees(self.yaw_align_rad), 3)
         out["foreign_odometry"] = dict(self.foreign)
+        if self.cfg.source == "udp":
+            out["udp_sender"] = self.pin.stats()
         return out

@@ -23,8 +23,10 @@ position variance from the pose covariance diagonal; converted to ENU/FLU, then 
 mounting is applied. Capture times come mapped onto the companion's clock
 (``companion.daemon.vo_clock``): every sender stamps on its own clock.
 
-`VoGate` rejects NaN/inf and a jump without a reset; a reset_counter change is accepted and
-flagged (the estimate re-bases, see ``companion.daemon.estimate``).
+`VoGate` rejects NaN/inf, a velocity above ``max_speed_m_s`` and a jump without a reset; a
+reset_counter change is accepted and flagged (the estimate re-bases, see
+``companion.daemon.estimate``) only with a bounded jump and at a bounded rate. `UdpVoSource` takes
+datagrams from one sender only (``accept``: the daemon's pin, `companion.daemon.vo_intake.SenderPin`).
 """
 
 from __future__ import annotations
@@ -251,66 +253,111 @@ def rotate_pose_yaw(pose: VoPose, yaw_rad: float) -> VoPose:
 
 @dataclass(frozen=True)
 class GateLimits:
-    """What `VoGate` accepts: a jump larger than ``max_jump_m + max_speed_m_s * dt`` needs a reset."""
+    """What `VoGate` accepts: a jump larger than ``max_jump_m + max_speed_m_s * dt`` needs a reset; a
+    velocity above ``max_speed_m_s`` is never accepted; a reset is accepted only with a jump of at most
+    ``reset_max_jump_m`` from the last accepted pose and at least ``reset_min_interval_s`` (capture
+    time) after the previous accepted reset."""
 
     max_jump_m: float = default_of(VoConfig, "max_jump_m")  # declared once: vo.gate.* in the daemon config
     max_speed_m_s: float = default_of(VoConfig, "max_speed_m_s")
     min_quality: int = 1
+    reset_max_jump_m: float = default_of(VoConfig, "reset_max_jump_m")
+    reset_min_interval_s: float = default_of(VoConfig, "reset_min_interval_s")
+
+    @staticmethod
+    def of(cfg: VoConfig) -> "GateLimits":
+        """The limits of a daemon config's ``vo.gate``."""
+        return GateLimits(cfg.max_jump_m, cfg.max_speed_m_s, reset_max_jump_m=cfg.reset_max_jump_m,
+                          reset_min_interval_s=cfg.reset_min_interval_s)
 
 
 class VoGate:
-    """Accepts or rejects poses in order. Returns (accepted, reason); reason "reset" marks a re-base."""
+    """Accepts or rejects poses in order. Returns (accepted, reason); reason "reset" marks a re-base.
+
+    A reset_counter change is the sender saying "new VO world": the estimate re-bases and PX4 is
+    told. Since a reset moves the estimate's frame, it is the strongest thing a VO sender can do,
+    so it is bounded: the jump from the last accepted pose (``reset_max_jump_m``), the velocity
+    (``max_speed_m_s``, as for every pose) and the rate (``reset_min_interval_s``). A rejected
+    reset leaves the gate on the old world: later poses of the new world are judged as resets again
+    (accepted once they satisfy the bounds; if they never do, VO goes stale and its failsafe acts).
+    """
 
     def __init__(self, limits: GateLimits = GateLimits()) -> None:
         self.limits = limits
         self._last: VoPose | None = None
+        self._last_reset_us: int | None = None
         self.rejected = 0
+        self.resets_rejected = 0
+
+    def _reject(self, reason: str, reset: bool = False) -> tuple[bool, str]:
+        self.rejected += 1
+        self.resets_rejected += int(reset)
+        return False, reason
 
     def check(self, pose: VoPose) -> tuple[bool, str]:
+        lim = self.limits
         if not pose.is_finite():
-            self.rejected += 1
-            return False, "non-finite"
-        if 0 <= pose.quality < self.limits.min_quality:
-            self.rejected += 1
-            return False, f"quality {pose.quality} < {self.limits.min_quality}"
+            return self._reject("non-finite")
+        if 0 <= pose.quality < lim.min_quality:
+            return self._reject(f"quality {pose.quality} < {lim.min_quality}")
+        speed = float(np.linalg.norm(pose.v_enu_m_s))
         last = self._last
-        if last is not None and pose.reset_counter == last.reset_counter:
+        reset = last is not None and pose.reset_counter != last.reset_counter
+        if speed > lim.max_speed_m_s:
+            return self._reject(f"velocity {speed:.2f} m/s > max_speed_m_s {lim.max_speed_m_s:g}", reset)
+        if last is not None:
             dt_s = (pose.capture_time_us - last.capture_time_us) * 1e-6
             if dt_s <= 0:
-                self.rejected += 1
-                return False, f"capture time not increasing ({dt_s * 1e3:.1f} ms)"
+                return self._reject(f"capture time not increasing ({dt_s * 1e3:.1f} ms)", reset)
             jump_m = float(np.linalg.norm(pose.p_enu_m - last.p_enu_m))
-            allowed_m = self.limits.max_jump_m + self.limits.max_speed_m_s * dt_s
-            if jump_m > allowed_m:
-                self.rejected += 1
-                return False, f"jump {jump_m:.2f} m in {dt_s * 1e3:.0f} ms without reset (allowed {allowed_m:.2f} m)"
-        reason = "reset" if last is not None and pose.reset_counter != last.reset_counter else "ok"
+            if not reset:
+                allowed_m = lim.max_jump_m + lim.max_speed_m_s * dt_s
+                if jump_m > allowed_m:
+                    return self._reject(f"jump {jump_m:.2f} m in {dt_s * 1e3:.0f} ms without reset "
+                                        f"(allowed {allowed_m:.2f} m)")
+            else:
+                if jump_m > lim.reset_max_jump_m:
+                    return self._reject(f"reset with a jump of {jump_m:.2f} m > reset_max_jump_m "
+                                        f"{lim.reset_max_jump_m:g}", True)
+                if self._last_reset_us is not None:
+                    since_s = (pose.capture_time_us - self._last_reset_us) * 1e-6
+                    if since_s < lim.reset_min_interval_s:
+                        return self._reject(f"reset {since_s:.3f} s after the previous one < reset_min_interval_s "
+                                            f"{lim.reset_min_interval_s:g}", True)
+                self._last_reset_us = pose.capture_time_us
         self._last = pose
-        return True, reason
+        return True, "reset" if reset else "ok"
 
 
 class UdpVoSource(asyncio.DatagramProtocol):
-    """Camera datagrams on a UDP port; calls ``on_pose(pose)`` or ``on_error(text)`` for each datagram."""
+    """Camera datagrams on a UDP port; calls ``on_pose(pose)`` or ``on_error(text)`` for each datagram.
 
-    def __init__(self, mount: CameraMount, on_pose: Callable[[VoPose], None], on_error: Callable[[str], None]) -> None:
+    ``accept(addr)`` (optional) is asked first, for every datagram: False drops it before it is
+    decoded (a datagram from anyone but the pinned camera, `companion.daemon.vo_intake.SenderPin`)."""
+
+    def __init__(self, mount: CameraMount, on_pose: Callable[[VoPose], None], on_error: Callable[[str], None],
+                 accept: Callable[[tuple], bool] | None = None) -> None:
         self.mount = mount
         self.on_pose = on_pose
         self.on_error = on_error
+        self.accept = accept
         self.transport = None
 
     @classmethod
-    async def open(cls, host: str, port: int, mount: CameraMount, on_pose, on_error) -> "UdpVoSource":
+    async def open(cls, host: str, port: int, mount: CameraMount, on_pose, on_error, accept=None) -> "UdpVoSource":
         loop = asyncio.get_running_loop()
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         # no SO_REUSEADDR: a second daemon on the same camera port must fail, not share the samples
         sock.bind((host, port))
-        _, proto = await loop.create_datagram_endpoint(lambda: cls(mount, on_pose, on_error), sock=sock)
+        _, proto = await loop.create_datagram_endpoint(lambda: cls(mount, on_pose, on_error, accept), sock=sock)
         return proto
 
     def connection_made(self, transport) -> None:
         self.transport = transport
 
     def datagram_received(self, data: bytes, addr) -> None:
+        if self.accept is not None and not self.accept(addr):
+            return
         try:
             sample = vo.decode(data)
         except vo.VoDecodeError as exc:

@@ -10,17 +10,26 @@ link:
   target_compid: 1
   odometry_rate_hz: 40               # ODOMETRY forwarded to EKF2 (30-50 Hz), from boot
   origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}   # SET_GPS_GLOBAL_ORIGIN once fused
+  vehicle_address: null              # HOST:PORT of the vehicle (udpin); null = pinned to the first address
+                                     # target_sysid/compid speaks from; other addresses: counted, dropped, never sent to
+  rx_budget: 64                      # read drain: at most this many frames ...
+  rx_budget_ms: 2.0                  # ... or this long per event-loop turn, then the loop's deadlines run
 
 vo:
   source: udp                        # udp | mavlink | replay
-  udp: {host: 127.0.0.1, port: 14660, clock: sender}   # clock: monotonic (default: the driver stamps this
-                                     # machine's CLOCK_MONOTONIC) | sender (its own clock: mapped, as sitl_mock's camera)
+  udp: {host: 127.0.0.1, port: 14660, clock: sender, sender: null, repin_after_s: 2.0}
+                                     # clock: monotonic (default: the driver stamps this machine's CLOCK_MONOTONIC)
+                                     # | sender (its own clock: mapped, as sitl_mock's camera); sender: HOST:PORT of the
+                                     # camera (null = the first sender seen; others counted and dropped); a first-seen
+                                     # pin moves after repin_after_s of silence, only on the ground
   mavlink: {url: null, sysid: null, compid: 197, timesync_hz: 10}   # url null = ODOMETRY on the vehicle link;
                                      # sysid null = the vehicle's; TIMESYNC to the VIO at timesync_hz (0 = one-way only)
   yaw_align: auto                    # auto (LOCAL_FRD ODOMETRY) | always | never: VO heading aligned to PX4's
   replay: {path: null}
   mount: {rpy_deg: [0, 0, 0], t_m: [0, 0, 0]}   # camera in the body frame (FLU)
-  gate: {max_jump_m: 0.3, max_speed_m_s: 10}
+  gate: {max_jump_m: 0.3, max_speed_m_s: 10,   # a jump without reset / any velocity beyond these: rejected
+         reset_max_jump_m: 10, reset_min_interval_s: 1.0,   # a reset: at most this far, at most one per interval
+         max_future_s: 0.005}        # a capture time further ahead of the arrival: rejected
 
 loop:
   rate_hz: 100
@@ -36,6 +45,9 @@ failsafe:
   thrust_max_norm: 0.9
   tilt_max_deg: 35
   heartbeat_timeout_s: 3
+  deadline_miss_max_pct: 25         # more than this % of the control deadlines missed ...
+  deadline_window_s: 1.0             # ... over this window (CPU starvation) -> deadline_action
+  deadline_action: land
 
 preflight:
   override: false

@@ -72,23 +72,27 @@ def test_one_way_reacquires_a_rebooted_sender_at_once():
     assert np.all(err_ms[30:] < 1.0)
 
 
-def test_one_way_clock_step_forward_is_never_mapped_into_the_future_and_is_reacquired():
+def test_one_way_clock_step_forward_is_shown_ahead_until_reacquired():
+    """Stamps jumping ahead are mapped ahead of their arrival (the daemon rejects them: never hidden
+    at the arrival, where they would read as fresh) until `jump_samples` of them re-acquire."""
     c = OneWayClock()
     t0 = 1_000_000_000
     _stream(c, Sender(HOUR_US, 0.0), t0, 10.0)
     t1 = t0 + 10_000_000
     rows = _stream(c, Sender(2 * HOUR_US, 0.0, t_boot_us=0), t1, 5.0, seed=2)  # stamps jump 1 h ahead
-    assert all(m <= a for _, a, m, _ in rows)
+    n = c.limits.jump_samples
+    assert all(m > a + c.limits.future_s * 1e6 for _, a, m, _ in rows[:n - 1])
+    assert all(m <= a for _, a, m, _ in rows[n - 1:])
     events = [e for *_, e in rows if e]
-    assert len(events) == 1 and "stepped" in events[0]
+    assert len(events) == 1 and "stepped" in events[0] and rows[n - 1][3] == events[0]
     assert all(abs(m - t) < 2000 for t, _, m, _ in rows[10:])
 
 
-def test_one_way_single_stamp_ahead_is_clamped_and_ignored():
+def test_one_way_single_stamp_ahead_is_shown_ahead_and_ignored():
     s = Sender(HOUR_US, 0.0)
     c, t = _converged(s, 1_000_000_000, 5.0)
     mapped, ev = c.observe(s.stamp(t) + 3_000_000, t + 500)  # one sample stamped 3 s ahead
-    assert mapped <= t + 500 and ev == ""
+    assert mapped > t + 500 + c.limits.future_s * 1e6 and ev == ""  # the caller rejects it
     mapped, ev = c.observe(s.stamp(t + 33_000), t + 33_500)
     assert ev == "" and abs(mapped - (t + 33_000)) < 1000 and c.reacquisitions == 0
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from companion.control.cascade import Reference
 from companion.control.neural_fxsmc import NeuralFxSMCState
-from companion.daemon import modes
+from companion.daemon import checkpoint, modes
 from companion.daemon import preflight as pf
 from companion.daemon.config import DaemonConfig
 from companion.daemon.control_socket import ControlSocket
@@ -97,6 +97,9 @@ class Daemon(Inputs):
         self.notifier = Notifier()
         self.stop_event = asyncio.Event()
         self.last_checkpoint_ns = 0
+        self._checkpoint_write: asyncio.Future | None = None
+        self._checkpoint_refused = self._checkpoint_failing = False
+        self.checkpoint_write_errors = 0
         self.preflight_checks: list[pf.Check] = []
         self.margin_checks = pf.margin_checks(cfg)  # the config's margins against its floors: fixed for a run
         self.px4_setpoint: tuple[int, np.ndarray] | None = None
@@ -277,32 +280,69 @@ class Daemon(Inputs):
         return est, hold, control, sent
 
     def _maybe_checkpoint(self, now_ns: int) -> None:
-        path = self.cfg.checkpoint_path
-        if path is None or (now_ns - self.last_checkpoint_ns) * 1e-9 < self.cfg.checkpoint_interval_s:
+        if self.cfg.checkpoint_path is None or (now_ns - self.last_checkpoint_ns) * 1e-9 < self.cfg.checkpoint_interval_s:
             return
+        if self._checkpoint_write is not None and not self._checkpoint_write.done():
+            return  # the previous write (fsync) is still running: never two at once
         self.last_checkpoint_ns = now_ns
+        self._checkpoint_write = self.save_checkpoint()
+
+    def checkpoint_limits(self) -> checkpoint.CheckpointLimits:
+        """What a checkpoint must satisfy, from this configuration (companion.daemon.checkpoint)."""
+        return checkpoint.CheckpointLimits.from_config(self.cfg.controller, self.cascade.snapshot().centres,
+                                                       self.cfg.failsafe.thrust_max_norm, self.cfg.failsafe.tilt_max_deg)
+
+    def save_checkpoint(self) -> asyncio.Future:
+        """Write the adaptation state to ``checkpoint.path`` atomically, in an executor thread; a
+        state the next start would refuse (outside the limits) is not written over a good file."""
+        path = self.cfg.checkpoint_path
         text = json.dumps(self.cascade.snapshot().to_dict())
+        try:
+            checkpoint.parse(path, text, self.checkpoint_limits())
+        except checkpoint.CheckpointError as exc:
+            if not self._checkpoint_refused:
+                self.event("checkpoint_not_written", f"the state is outside the checkpoint limits: {exc}")
+            self._checkpoint_refused = True
+            done = asyncio.get_running_loop().create_future()
+            done.set_result(None)
+            return done
+        self._checkpoint_refused = False
+        fut = asyncio.get_running_loop().run_in_executor(None, checkpoint.write_atomic, path, text)
+        fut.add_done_callback(self._checkpoint_written)
+        return fut
 
-        def write() -> None:
-            tmp = f"{path}.tmp"
-            with open(tmp, "w") as f:
-                f.write(text)
-            os.replace(tmp, path)
-
-        asyncio.get_running_loop().run_in_executor(None, write)
+    def _checkpoint_written(self, fut: asyncio.Future) -> None:
+        exc = None if fut.cancelled() else fut.exception()
+        if exc is not None:
+            self.checkpoint_write_errors += 1
+            if self.checkpoint_write_errors == 1 or not self._checkpoint_failing:
+                self.event("checkpoint_write_failed", f"{self.cfg.checkpoint_path}: {type(exc).__name__}: {exc} "
+                                                      f"({self.checkpoint_write_errors} failed writes)")
+            self._checkpoint_failing = True
+        elif self._checkpoint_failing:
+            self._checkpoint_failing = False
+            self.event("checkpoint_write_ok", f"{self.cfg.checkpoint_path}: written again")
 
     def restore_checkpoint(self) -> None:
+        """Restore a valid checkpoint; a bad one (companion.daemon.checkpoint) is moved aside to
+        ``PATH.rejected``, recorded as ``checkpoint_ignored`` and the configured initial state kept."""
         path = self.cfg.checkpoint_path
         if path is None or not os.path.exists(path):
             return
         try:
-            with open(path) as f:
-                self.cascade.restore(NeuralFxSMCState.from_dict(json.load(f)))
-            self.eps_initialised = True
-            self.recorder.snapshot_requested.set()
-            self.event("checkpoint_restored", f"{path}: eps_hat {self.cascade.snapshot().eps_hat.round(4).tolist()}")
-        except (OSError, ValueError, KeyError) as exc:
-            self.event("checkpoint_ignored", f"{path}: {exc}")
+            state = checkpoint.load(path, self.checkpoint_limits())
+            self.cascade.restore(state)
+        except (OSError, ValueError) as exc:
+            try:
+                os.replace(path, f"{path}.rejected")
+                kept = f"; moved to {path}.rejected"
+            except OSError:
+                kept = ""
+            self.event("checkpoint_ignored", f"{exc}{kept}; starting from the configured initial state")
+            return
+        self.eps_initialised = True
+        self.recorder.snapshot_requested.set()
+        self.event("checkpoint_restored", f"{path}: eps_hat {self.cascade.snapshot().eps_hat.round(4).tolist()}")
 
     # ------------------------------------------------------------------ lifecycle
     async def _wait_first_heartbeat(self) -> None:

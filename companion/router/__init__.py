@@ -18,7 +18,23 @@ keeps its link while the daemon restarts. Its rules are mavlink-router's, read f
 5. The bytes forwarded are the bytes received: frames are parsed (header, length, CRC with the
    message's CRC_EXTRA) to find their boundaries, source and target, and never re-encoded. A
    frame of a message id the dialect does not know is forwarded as a broadcast, as
-   mavlink-router does, without its CRC checked (there is no CRC_EXTRA to check it with).
+   mavlink-router does, without its CRC checked (there is no CRC_EXTRA to check it with),
+   but never to the vehicle (rule 9).
+
+Hardening (issue 12), beyond mavlink-router:
+
+6. A client endpoint (``udp://``) takes datagrams only from its configured peer (``foreign_drops``).
+7. A learned source expires after ``LEARN_TTL_S`` of silence; an endpoint learns at most
+   ``MAX_SOURCES``; ``has_system`` is a dictionary lookup (it was a scan of every learned source).
+8. A source belongs to one endpoint at a time: a frame claiming a source another endpoint heard
+   within its TTL is dropped (``spoof_drops``); the vehicle's endpoint takes a source over. So a
+   stranger's HEARTBEAT as 1/1 on the GCS port neither reaches the daemon nor blinds the GCS.
+9. The vehicle gets no frame of an unknown message id (``unknown_msgid_drops``), and each endpoint
+   sends it at most its rate limit (``rate_drops``; a token bucket in bytes per second).
+10. Signing on (``--signing-key``): a frame must be signed with the key and newer than its
+    stream's last (`companion.signing.FrameVerifier`; ``unsigned_drops``, ``badsig_drops``),
+    unless its message is accepted unsigned (HEARTBEAT, RADIO_STATUS, as PX4). The router checks
+    but does not sign: the frames it forwards are the bytes received, signature included.
 
 Per endpoint it counts frames and bytes in and out, CRC errors, transmit drops and a loss
 estimate from gaps in each source's sequence number (mavlink-router keeps one sequence per
@@ -45,6 +61,8 @@ when that is full the frame is dropped and counted, never blocking the other end
 """
 
 from companion.router.endpoints import (
+    LEARN_TTL_S,
+    MAX_SOURCES,
     RESYNC_INTERVALS,
     RESYNC_MIN_S,
     SERIAL_TX_BUFFER,
@@ -52,6 +70,7 @@ from companion.router.endpoints import (
     EndpointStats,
     RouterError,
     SerialEndpoint,
+    TokenBucket,
     UdpEndpoint,
     configure_raw_serial,
     open_endpoint,
@@ -60,6 +79,7 @@ from companion.router.frames import MAVLINK1_STX, MAVLINK2_STX, MESSAGE_TABLE, F
 from companion.router.routing import Router
 
 __all__ = [
+    "LEARN_TTL_S", "MAX_SOURCES", "TokenBucket",
     "MAVLINK1_STX", "MAVLINK2_STX", "MESSAGE_TABLE", "RESYNC_INTERVALS", "RESYNC_MIN_S", "SERIAL_TX_BUFFER",
     "Endpoint", "EndpointStats", "Frame", "FrameParser", "Router", "RouterError", "SerialEndpoint",
     "UdpEndpoint", "configure_raw_serial", "open_endpoint",

@@ -13,6 +13,7 @@ import os
 import re
 import socket
 import termios
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 
 from companion.router.frames import Frame, FrameParser
@@ -24,6 +25,11 @@ SERIAL_TX_BUFFER = 32 * 1024
 #: A 1 Hz sender that loses one frame is silent for 2 intervals: still counted.
 RESYNC_INTERVALS = 4.0
 RESYNC_MIN_S = 0.5
+#: A learned source silent for this long is forgotten (a 1 Hz HEARTBEAT keeps it; issue 12).
+LEARN_TTL_S = 10.0
+#: Sources one endpoint may have learned at once; a new one beyond this is not learned (counted
+#: in ``learn_refused``), so a flood of invented ids cannot grow the table or slow each frame.
+MAX_SOURCES = 256
 
 
 class RouterError(RuntimeError):
@@ -45,6 +51,15 @@ class EndpointStats:
     seq_repeats: int = 0  # frames repeating their source's previous sequence number
     seq_resyncs: int = 0  # sources whose sequence restarted after a silence (not loss)
     errors: int = 0  # I/O errors (a refused send, a closed pty)
+    # issue 12: what the router refused from this endpoint (dropped, never routed)
+    foreign_drops: int = 0  # datagrams not from a client endpoint's configured peer address
+    spoof_drops: int = 0  # frames from a (sysid, compid) another endpoint owns (a stranger's HEARTBEAT 1/1)
+    unknown_msgid_drops: int = 0  # frames of a message id the dialect lacks, not sent to the vehicle
+    rate_drops: int = 0  # frames for the vehicle over this endpoint's rate limit
+    unsigned_drops: int = 0  # signing on: frames without a signature (and not in the unsigned allow list)
+    badsig_drops: int = 0  # signing on: frames with a wrong signature, or a replayed / old timestamp
+    learn_refused: int = 0  # new sources not learned: the table was full (MAX_SOURCES)
+    expired: int = 0  # learned sources forgotten after LEARN_TTL_S of silence
 
 
 @dataclass
@@ -53,21 +68,64 @@ class Endpoint:
 
     name: str
     url: str
-    known: set[tuple[int, int]] = field(default_factory=set)
+    #: learned sources -> when last heard (monotonic s), oldest first (moved to the end on each frame)
+    known: OrderedDict[tuple[int, int], float] = field(default_factory=OrderedDict)
     stats: EndpointStats = field(default_factory=EndpointStats)
+    ttl_s: float = LEARN_TTL_S
+    max_sources: int = MAX_SOURCES
+    #: bytes per second this endpoint may send to the vehicle (None: unlimited); see `TokenBucket`
+    rate_limit: TokenBucket | None = None
+    _systems: dict[int, int] = field(default_factory=dict)  # sysid -> learned components (has_system in O(1))
     _next_seq: dict[tuple[int, int], int] = field(default_factory=dict)
     _last_rx_s: dict[tuple[int, int], float] = field(default_factory=dict)
     _interval_s: dict[tuple[int, int], float] = field(default_factory=dict)
 
-    def learn(self, frame: Frame, now_s: float) -> None:
+    def knows(self, src: tuple[int, int], now_s: float) -> bool:
+        """``src`` was heard here within ``ttl_s``."""
+        t = self.known.get(src)
+        return t is not None and now_s - t <= self.ttl_s
+
+    def forget(self, src: tuple[int, int]) -> None:
+        if self.known.pop(src, None) is not None:
+            n = self._systems[src[0]] - 1
+            if n:
+                self._systems[src[0]] = n
+            else:
+                del self._systems[src[0]]
+        for d in (self._next_seq, self._last_rx_s, self._interval_s):
+            d.pop(src, None)
+
+    def expire(self, now_s: float) -> list[tuple[int, int]]:
+        """Forget the sources silent for longer than ``ttl_s`` (oldest first: amortised O(1))."""
+        gone = []
+        while self.known:
+            src, t = next(iter(self.known.items()))
+            if now_s - t <= self.ttl_s:
+                break
+            self.forget(src)
+            gone.append(src)
+        self.stats.expired += len(gone)
+        return gone
+
+    def learn(self, frame: Frame, now_s: float) -> bool:
         """Rule 1 (``_add_sys_comp_id``), and the sequence-gap loss estimate per source.
+
+        The table is bounded (``max_sources``; a new source beyond it is not learned and False is
+        returned) and a source expires after ``ttl_s`` of silence (`expire`).
 
         A source silent for longer than ``RESYNC_INTERVALS`` of its usual intervals (and at
         least ``RESYNC_MIN_S``) is re-synchronised, not charged with a gap: it restarted (the
         daemon under systemd starts its sequence again) or was switched off meanwhile.
         """
         src = (frame.sysid, frame.compid)
-        self.known.add(src)
+        if src in self.known:
+            self.known.move_to_end(src)
+        elif len(self.known) >= self.max_sources:
+            self.stats.learn_refused += 1
+            return False
+        else:
+            self._systems[src[0]] = self._systems.get(src[0], 0) + 1
+        self.known[src] = now_s
         expected = self._next_seq.get(src)
         last = self._last_rx_s.get(src)
         if last is not None:
@@ -86,9 +144,10 @@ class Endpoint:
             else:
                 self.stats.seq_lost += gap
         self._next_seq[src] = (frame.seq + 1) & 0xFF
+        return True
 
     def has_system(self, sysid: int) -> bool:
-        return any(s == sysid for s, _ in self.known)
+        return sysid in self._systems
 
     def accepts(self, frame: Frame) -> bool:
         """Rules 2-4: mavlink-router's ``Endpoint::accept_msg`` without its optional filters."""
@@ -126,8 +185,33 @@ class Endpoint:
         return d
 
 
+class TokenBucket:
+    """A byte-rate limit: ``rate_bytes_s`` on average, bursts up to ``burst_bytes``."""
+
+    def __init__(self, rate_bytes_s: float, burst_bytes: float | None = None) -> None:
+        if not rate_bytes_s > 0:
+            raise RouterError(f"rate limit {rate_bytes_s!r} bytes/s: allowed > 0")
+        self.rate = float(rate_bytes_s)
+        # a tenth of a second of traffic, and at least two of the largest frames (280 bytes)
+        self.burst = float(burst_bytes) if burst_bytes is not None else max(560.0, 0.1 * self.rate)
+        self.tokens = self.burst
+        self.t_s: float | None = None
+
+    def take(self, n: int, now_s: float) -> bool:
+        if self.t_s is not None:
+            self.tokens = min(self.burst, self.tokens + (now_s - self.t_s) * self.rate)
+        self.t_s = now_s
+        if self.tokens < n:
+            return False
+        self.tokens -= n
+        return True
+
+
 class UdpEndpoint(Endpoint):
-    """``udp://HOST:PORT`` (client, sends there) or ``udpin://HOST:PORT`` (server, binds there)."""
+    """``udp://HOST:PORT`` (client, sends there) or ``udpin://HOST:PORT`` (server, binds there).
+
+    A client endpoint takes datagrams only from HOST:PORT (its peer); anything else is counted in
+    ``foreign_drops`` and dropped (issue 12: any local process could inject through it)."""
 
     def __init__(self, name: str, url: str, host: str, port: int, server: bool) -> None:
         super().__init__(name, url)
@@ -144,8 +228,13 @@ class UdpEndpoint(Endpoint):
                 raise RouterError(f"endpoint {name} ({url}): cannot bind {host}:{port}: {exc.strerror}") from exc
             self.peer: tuple[str, int] | None = None
         else:
-            self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
-            self.peer = (host, port)
+            try:
+                addr = socket.gethostbyname(host)
+            except OSError as exc:
+                self.sock.close()
+                raise RouterError(f"endpoint {name} ({url}): cannot resolve {host!r}: {exc}") from exc
+            self.sock.bind(("127.0.0.1" if addr.startswith("127.") else "0.0.0.0", 0))
+            self.peer = (addr, port)
         self.sock.setblocking(False)
         self._parser = FrameParser()
 
@@ -169,6 +258,9 @@ class UdpEndpoint(Endpoint):
                 continue
             if self.server:
                 self.peer = addr
+            elif addr != self.peer:
+                self.stats.foreign_drops += 1
+                continue
             self.stats.rx_bytes += len(data)
             frames.extend(self._parser.feed(data))
             self._parser.reset()

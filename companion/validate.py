@@ -7,16 +7,13 @@ key path (``legs[1].trajectory.radius_m``), the value found and what is allowed:
 
     configs/daemon/sitl.yaml: loop.rate_hz = 400: allowed range [20, 250]
 
-Settings are declared once, as a spec (:class:`Num`, :class:`Choice`, ...) next to their
-dataclass field: :func:`setting` puts the default and the spec on the field, :func:`spec_of`
-reads it back, so a consumer (the link, the scheduler) checks its arguments against the same
-declaration the file is read with, and :meth:`Reader.fields` reads a whole dataclass section.
+Settings are declared once, as a spec (:class:`Num`, :class:`Choice`, ...) on their dataclass
+field (:func:`setting`; :func:`spec_of` reads it back for a consumer, :meth:`Reader.fields` a
+whole section). :func:`load_yaml` refuses a key given twice (``companion.yaml_keys``).
 
-Wording: the text after ``key = value:`` keeps the phrasing each file family had before this
-module merged their validators (tests pin it): :data:`ALLOWED` (controller and daemon files),
-:data:`FILE` (missions, scenarios, trajectories: a missing key is ``required``) and :data:`MOCK`
-(``sitl_mock`` configs: ``must be a number in [lo, hi]``). The structure and the fields of the
-error are the same everywhere.
+Wording: the text after ``key = value:`` keeps each file family's phrasing (tests pin it):
+:data:`ALLOWED` (controller and daemon files), :data:`FILE` (missions, scenarios, trajectories: a
+missing key is ``required``), :data:`MOCK` (``sitl_mock``: ``must be a number in [lo, hi]``).
 """
 
 from __future__ import annotations
@@ -172,14 +169,14 @@ class Choice:
 
 @dataclass(frozen=True)
 class Flag:
-    """``true`` or ``false``. ``loose``: any value, read with ``bool()`` (the mock's old files)."""
+    """``true`` or ``false``; ``loose``: also 0 / 1 (the mock's old files), never ``bool("no")``."""
 
     loose: bool = False
     doc: str = ""
 
     def check(self, key: str, value: Any, wording: Wording = ALLOWED) -> bool:
-        if self.loose:
-            return bool(value)
+        if self.loose and isinstance(value, int) and value in (0, 1):
+            return bool(value)  # the mock's old files wrote 0 / 1; any other value ("no", 2) is refused
         if not isinstance(value, bool):
             raise ConfigError(key, value, rule=f"{wording.verb} true or false")
         return value
@@ -208,7 +205,8 @@ class Text:
             try:
                 self.check_fn(value)
             except ValueError as exc:
-                raise ConfigError(key, value, rule="allowed " + str(exc).split(": ", 1)[-1]) from None
+                why = str(exc).split(": ", 1)[-1]  # without the checker's own "key 'value': " prefix
+                raise ConfigError(key, value, rule="allowed " + why[9:] if why.startswith("expected ") else why) from None
         return value
 
 
@@ -395,6 +393,7 @@ def load_yaml(path: str | pathlib.Path) -> Any:
     """Parse a YAML file; an unreadable file or a syntax error is a ConfigError naming the file
     (and the line)."""
     import yaml  # noqa: PLC0415 (only the loaders need it)
+    from companion.yaml_keys import DuplicateKey, UniqueKeyLoader  # noqa: PLC0415
 
     path = pathlib.Path(path)
     try:
@@ -403,7 +402,9 @@ def load_yaml(path: str | pathlib.Path) -> Any:
         raise ConfigError("<file>", str(path), source=str(path),
                           text=f"cannot read the file: allowed a readable file ({exc.strerror})") from None
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
+    except DuplicateKey as exc:
+        raise ConfigError(exc.key, exc.where, source=str(path), text=f"{exc}: allowed each key once") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark else "somewhere"

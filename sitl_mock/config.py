@@ -161,11 +161,29 @@ def parse_config(data: Mapping[str, Any] | None, source: str = "<dict>") -> Mock
     params = r.raw("params", None) or {}
     if not isinstance(params, Mapping):
         raise ConfigError("params", params, source=source, text="params must be a mapping of PX4 parameter names to values")
-    kw["params"] = dict(params)
+    kw["params"] = _params(Reader(params, source, "params", MOCK))
     if r.has("airframe"):
         kw["airframe_name"], kw["airframe"] = parse_airframe(source, r.raw("airframe"))
     r.raw("airframe", None)
     return r.read(MockConfig, **kw)
+
+
+def _params(r: Reader) -> dict[str, float]:
+    """``params:``, each a parameter the mock honours with a value in its PX4 range (checked here,
+    so the error names the file and ``params.NAME``, not only the vehicle's start)."""
+    from sitl_mock.params import ParamError, ParamStore  # noqa: PLC0415
+
+    out = {}
+    for name, value in r.data.items():
+        r.used.add(name)
+        try:
+            spec = ParamStore.spec(ParamStore, str(name))
+        except ParamError:
+            raise ConfigError(r.path(str(name)), value, source=r.source,
+                              text=f"unknown key {r.path(str(name))!r}: not a parameter the mock honours "
+                                   f"(known: {', '.join(ParamStore.names)})") from None
+        out[str(name)] = r.check(str(name), Num(spec.lo, spec.hi, integer=spec.kind is int), value)
+    return out
 
 
 def parse_airframe(src: str, data: Any) -> tuple[str, dict[str, Any]]:

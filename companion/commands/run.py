@@ -23,6 +23,9 @@ def register(subparsers) -> None:
     p.add_argument("--config", required=True, help="daemon YAML file (configs/daemon/*.yaml)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. link.url=udpin:127.0.0.1:14540")
     p.add_argument("--check", action="store_true", help="validate the configuration and exit")
+    p.add_argument("--mlockall", action="store_true",
+                   help="lock the daemon's memory (mlockall MCL_CURRENT|MCL_FUTURE; needs RLIMIT_MEMLOCK unlimited, "
+                        "as systemd/companion.service sets); a failure is logged and the daemon runs unlocked")
     p.set_defaults(func=main)
 
 
@@ -62,5 +65,9 @@ def main(args) -> int:
         return 0
     from companion.daemon.app import Daemon
 
+    if args.mlockall:
+        from companion.daemon.systemd import lock_memory
+
+        print(f"companion: {lock_memory()[1]}", file=sys.stderr, flush=True)
     asyncio.run(Daemon(cfg).run())
     return 0

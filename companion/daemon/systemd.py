@@ -49,3 +49,41 @@ class Notifier:
         if self.every and seq % self.every == 0:
             sd_notify("WATCHDOG=1")
         return ready_now
+
+
+MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux (x86_64, aarch64)
+
+
+def _memlock_limit_text() -> str:
+    import resource  # noqa: PLC0415 (POSIX only; only the failure message needs it)
+
+    soft, _hard = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    return "unlimited" if soft == resource.RLIM_INFINITY else f"{soft} bytes"
+
+
+def lock_memory() -> tuple[bool, str]:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: the daemon's pages stay in RAM, so a page fault
+    never stalls the control loop (``companion run --mlockall``, as systemd/companion.service
+    starts it with ``LimitMEMLOCK=infinity``). Returns ``(locked, the line to log)``; never raises.
+
+    Refused up front, without calling mlockall, when RLIMIT_MEMLOCK is finite and the process is
+    not root: with MCL_FUTURE a finite limit would make later allocations fail (MemoryError in the
+    loop) once the locked memory reaches it; mlockall's own failure (EPERM, ENOMEM) is reported."""
+    import ctypes  # noqa: PLC0415
+    import resource  # noqa: PLC0415
+
+    soft, _hard = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    if soft != resource.RLIM_INFINITY and os.geteuid() != 0:
+        return False, (f"memory not locked: RLIMIT_MEMLOCK is {_memlock_limit_text()} (needs unlimited: "
+                       "LimitMEMLOCK=infinity in the unit, or `ulimit -l unlimited`); running unlocked")
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        rc = libc.mlockall(MCL_CURRENT | MCL_FUTURE)
+    except (OSError, AttributeError) as exc:
+        return False, f"memory not locked: mlockall unavailable ({exc}); running unlocked"
+    if rc != 0:
+        err = ctypes.get_errno()
+        return False, (f"memory not locked: mlockall(MCL_CURRENT | MCL_FUTURE) failed: {os.strerror(err)} "
+                       f"(errno {err}; RLIMIT_MEMLOCK {_memlock_limit_text()}); running unlocked")
+    return True, f"memory locked: mlockall(MCL_CURRENT | MCL_FUTURE), RLIMIT_MEMLOCK {_memlock_limit_text()}"
+

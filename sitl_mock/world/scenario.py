@@ -179,6 +179,10 @@ class Scenario:
         for key, value in (("trajectory", traj), ("controller", ctrl)):
             if not isinstance(value, Mapping):
                 raise r.fail(key, value, "must be a mapping")
+        if traj:  # checked now (the file and key named), built again by whoever flies it
+            from companion.trajectory import from_spec  # noqa: PLC0415
+
+            from_spec(traj, start_p, "trajectory", source)
 
         dr = r.sub("disturbances")
         dj = wind = None

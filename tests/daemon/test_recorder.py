@@ -46,12 +46,12 @@ while True:
 """
 
 
-def _run_and_kill(code: str, outdir, seconds: float) -> int:
+def _run_and_kill(code: str, outdir, produced: int) -> int:
+    """Run ``code`` until it has printed sequence number ``produced`` (an event, not a time), then SIGKILL it."""
     proc = subprocess.Popen([sys.executable, "-c", code, str(outdir)], stdout=subprocess.PIPE, text=True)
     last = -1
     try:
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
+        while last < produced:
             line = proc.stdout.readline()
             if not line:
                 break
@@ -66,8 +66,8 @@ def _run_and_kill(code: str, outdir, seconds: float) -> int:
 
 
 def test_sigkill_loses_under_one_second(tmp_path):
-    last_produced = _run_and_kill(CHILD, tmp_path, 3.0)
-    assert last_produced > 150
+    last_produced = _run_and_kill(CHILD, tmp_path, 300)
+    assert last_produced == 300
     files = sorted(tmp_path.glob("*.mcap"))
     assert len(files) == 1
     contents = read_mcap(files[0])
@@ -82,8 +82,8 @@ def test_sigkill_loses_under_one_second(tmp_path):
 
 def test_default_mcap_writer_leaves_nothing_after_sigkill(tmp_path):
     """The failure mode the recorder's flushing exists for (why the test above can fail)."""
-    last = _run_and_kill(RAW_DEFAULT_CHILD, tmp_path, 1.5)
-    assert last > 50
+    last = _run_and_kill(RAW_DEFAULT_CHILD, tmp_path, 150)
+    assert last == 150
     contents = read_mcap(tmp_path / "raw.mcap")
     assert contents.messages["/loop"] == []
 

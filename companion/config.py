@@ -28,6 +28,11 @@ Units of the gains (``gain_unit``, position subsystem only):
   unit with ``m_hat = hover_hat / g`` (companion/control/neural_fxsmc.py, docs/paper.md "Gains in
   physical units"). ``hover_thrust_range: [lo, hi]`` (output unit) clamps ``hover_hat``.
 
+Deviations from eq (18), position only, each off by default: ``accel_feedforward`` (+ m_hat a_ref)
+and ``accel_feedback: [3]`` in [0, 2] with ``accel_lpf_hz`` in [0.5, 50] (default 0 and 5 Hz):
+``- m_hat K_a a_f``, a_f the low-passed derivative of the estimated velocity (both need
+``gain_unit: acceleration``; docs/paper.md "Acceleration feedback").
+
 ``hover_thrust_range`` (position, output unit; default ``[0.1, 0.6] * output.thrust_max``) is also
 the range of airframes the validation checks the linearised loop on in the ``output`` unit.
 
@@ -72,7 +77,13 @@ ANY = Num()
 THRUST_MIN = Num(0.0, None, allowed=">= 0")
 TILT_MAX_DEG = Num(0.0, 89.0, lo_open=True, allowed="(0, 89] degrees", unit="deg")
 TORQUE_MAX_NM = Vec(POSITIVE, broadcast=True)
-_POSITION_ONLY = ("gain_unit", "hover_thrust_range", "accel_feedforward")
+#: acceleration feedback (deviation from eq 18, companion/control/accel_feedback.py): K_a per axis,
+#: dimensionless (m/s^2 per m/s^2; PX4's MPC_XY_VEL_D_ACC range), and the low-pass of the measurement
+ACCEL_FEEDBACK = Vec(Num(0.0, 2.0, unit="(m/s^2)/(m/s^2)",
+                         doc="K_a: u_p -= m_hat K_a a_f (a_f: d/dt of the estimated velocity, low-passed)"),
+                     broadcast=True)
+ACCEL_LPF_HZ = Num(0.5, 50.0, unit="Hz", doc="first-order low-pass of the measured acceleration (PX4: 5 Hz)")
+_POSITION_ONLY = ("gain_unit", "hover_thrust_range", "accel_feedforward", "accel_feedback", "accel_lpf_hz")
 
 
 def _read_only(values) -> np.ndarray:
@@ -109,6 +120,7 @@ def parse_subsystem(r: Reader, thrust_max: float | None = None) -> SubsystemPara
     r2 = r.get("r2", R2)
     r1 = r.get("r1", R2.between(lo=r2, allowed=f"1 < r2 < r1 < 2 (r2 = {r2:g})"))
     unit, hover_range, ff = default_of(SubsystemParams, "gain_unit"), None, default_of(SubsystemParams, "accel_feedforward")
+    ka, ka_lpf = default_of(SubsystemParams, "accel_feedback"), default_of(SubsystemParams, "accel_lpf_hz")
     if thrust_max is None:
         for name in _POSITION_ONLY:
             if name in r.data:
@@ -127,6 +139,11 @@ def parse_subsystem(r: Reader, thrust_max: float | None = None) -> SubsystemPara
         if not isinstance(ff, bool) or (ff and unit != "acceleration"):
             raise r.fail("accel_feedforward", ff, "allowed true or false; true needs gain_unit: acceleration "
                          "(the feed-forward m_hat a_ref is scaled by the learned hover thrust)")
+        ka = r.get("accel_feedback", ACCEL_FEEDBACK, ka)
+        if any(ka) and unit != "acceleration":
+            raise r.fail("accel_feedback", list(ka), "allowed 0 with gain_unit: output; a gain in [0, 2] needs "
+                         "gain_unit: acceleration (the term m_hat K_a a_f is scaled by the learned hover thrust)")
+        ka_lpf = r.get("accel_lpf_hz", ACCEL_LPF_HZ, ka_lpf)
     r.raw("rbf")  # required: a missing one is named
     out = SubsystemParams(
         k1=r.get("k1", GAIN),
@@ -145,6 +162,8 @@ def parse_subsystem(r: Reader, thrust_max: float | None = None) -> SubsystemPara
         gain_unit=unit,
         hover_thrust_range=hover_range,
         accel_feedforward=ff,
+        accel_feedback=ka,
+        accel_lpf_hz=ka_lpf,
     )
     r.done()
     return out

@@ -7,28 +7,28 @@
 # learned) clamped to hover_thrust_range. No mass, no thrust model: the same gains mean the same
 # loop on every airframe, and a payload that raises the hover thrust keeps the loop's bandwidth.
 #
-# Chosen by optimisation (scripts/tune_position.py; docs/paper.md "Margins", "Choosing the gains"):
-# minimise the linearised loop's position RMSE after a steady 0.77 m/s^2 acceleration step (the
-# e2e's 1 N wind on the laden light_quad) over s 10-15, plus over the last 5 s of a 30 s hold with
-# two 0.38 m/s^2 1-cos gusts in it (PX4 attitude-loop model, VO 60 ms), subject to phase >= 45 deg
-# and gain >= 6 dB (high and low side) at the daemon's floors (150 ms inner-loop lag + 50 ms VO +
-# the 100 Hz loop; z: 30 ms motors) and a 0.5 m step with no more than 10 % overshoot, settled to
-# 5 cm within 3 s at VO 10 and 80 ms (PX4 model). The floors bound the x/y crossover to ~2 rad/s;
-# the step spec bounds the integrator (with the lead K2, a faster Ki leaves a slow tail). The
-# optimum lies on both constraints (PM 45.0 deg, settling 3.0 s: Lambda 0.98, K2 1.88, rho2 9.53,
-# RMSE 0.096 / 0.100 m); chosen a rounded point with 0.18 s of settling in hand:
-#   x/y Lambda 1.1 (m/s^2)/m, K2 1.75 s, rho2 10 (Ki = Xi / rho2 = 0.17 /s^2 per m; was Lambda 1.4,
-#   K2 1.61, Ki 0.10): RMSE 0.127 m over s 10-15 after the step (was 0.246), 0.104 m with gusts (was 0.165);
-#   z unchanged (Lambda 5.5, K2 0.81, Ki 1.5: 0.006 / 0.022 m; the z optimum, 0.001 / 0.017 m, doubles
-#   the settling time to ~2.7 s). K1 (c1) adds no freedom to the linear loop: C = Lambda (c1 + K2 s)(1 + Ki/(Lambda s))
-#   has three (gain, lead zero c1/K2, integrator zero Ki/Lambda), all reached by Lambda, K2, rho2.
-# Measured (`companion margins --config configs/vehicle.yaml [--inner-lag 0.15] [--vo-latency S]`, 2026-12-16):
-#   floors (150 ms lag + 50 ms VO, 100 Hz):  x/y PM 45.1 deg, GM 17.5 dB, low-side GM 22.2 dB, w_c 1.92 rad/s; z PM 45.9 deg, GM 11.9 dB
-#   PX4 P + rate PID (default gains), VO 50 ms: x/y PM 45.3 deg, GM 10.8 dB, w_c 1.98 rad/s; step 0 %, 2.74 s to 10 %
-#   same, VO 10 ms / 80 ms:                  x/y PM 49.9 / 41.9 deg, GM 12.7 / 9.7 dB; z PM 56.4 / 38.1 deg
-# Offline flights (python -m tests.sim.flight), both airframes, VO 10-80 ms: 0.5 m jumps settle to 5 cm
-# in 2.63-2.86 s without overshoot. End to end on light_quad (tests/daemon/test_airframe_e2e.py) a 25 %
-# off-centre payload and 1 N wind + 0.5 N gusts are integrated out within the hold (README "Robust gains").
+# Chosen on the linearised loop (scripts/tune_position.py; docs/paper.md "Margins", "Choosing the gains",
+# "Acceleration feedback"), with the acceleration feedback K_a = 0.2 on x/y (below): minimise the loop's
+# position RMSE after a steady 0.77 m/s^2 acceleration step (the e2e's 1 N wind on the laden light_quad)
+# over s 10-15, plus over the last 5 s of a 30 s hold with two 0.38 m/s^2 1-cos gusts in it (PX4
+# attitude-loop model, VO 60 ms), subject to
+#   - phase >= 45 deg and gain >= 6 dB (high and low side) at the daemon's floors (150 ms inner-loop lag +
+#     50 ms VO + the 100 Hz loop; z: 30 ms motors);
+#   - phase >= 35 deg and gain >= 6 dB against the PX4 attitude loops (gains x0.7-1.3, motors 20-80 ms,
+#     VO 10-80 ms) of 40 airframes of the robustness family drawn with seed 1 (`--family 40`; the sweep
+#     judges seed 0). K_a lifts the phase at the crossover but also the loop gain above it, where PX4's
+#     attitude loop with slow motors resonates (~9 rad/s): K_a 0.3 leaves 4.5 dB there, 0.2 keeps 6;
+#   - a 0.5 m step with no more than 10 % overshoot, settled to 5 cm within 3 s, and within 1.2 cm RMS
+#     4-6 s after it (the integrator's tail; tests/sim's 2 cm hold check) at VO 10 and 80 ms (PX4 model).
+# Chosen: x/y Lambda 1.9 (m/s^2)/m, K2 1.2 s, rho2 3 (Ki = Xi / rho2 = 0.40 /s^2 per m), K_a 0.2 at 5 Hz
+#   (was Lambda 1.1, K2 1.75, Ki 0.17, no K_a; PX4's defaults are MPC_XY_P 0.95, VEL_P/I/D_ACC 1.8/0.4/0.2):
+#   RMSE 0.039 m over s 10-15 after the step (was 0.127; PX4 0.037), 0.061 m with gusts (was 0.104; PX4 0.069);
+#   step overshoot 4.6 %, settled in 1.85 / 1.70 s at VO 10 / 80 ms (was 0 %, 2.82 / 2.68 s);
+#   z unchanged (Lambda 5.5, K2 0.81, Ki 1.5, no K_a).
+# Measured (`companion margins --config configs/vehicle.yaml [--inner-lag 0.15]`, 2026-12-16):
+#   floors (150 ms lag + 50 ms VO, 100 Hz):  x/y PM 47.0 deg, GM 18.9 dB, low-side GM 20.2 dB, w_c 2.19 rad/s; z PM 45.9 deg, GM 11.9 dB
+#   PX4 P + rate PID (default gains), VO 50 ms: x/y PM 47.7 deg, GM 9.8 dB, w_c 2.28 rad/s; step 4.7 %, 1.77 s to 10 %
+# Offline flights (python -m tests.sim.flight) and end to end on light_quad: README "Robustness sweep".
 # K1 small and r1, r2 near 1 keep the loop near-linear (r2 = 1.1 lost damping at small speeds).
 # The switching gain |W^T Phi| sig^chi(S) is a relay near S = 0 (chi -> 0); any relay gain
 # limit-cycles against the inner loop's lag (a 25 % off-centre payload with rho1 = 20 drove W_hat into
@@ -36,6 +36,11 @@
 # leak varsigma/rho1 = 0.1 /s keeping it small.
 # Deviation (switchable, docs/paper.md "Feed-forward"): accel_feedforward adds m_hat * a_ref to eq (18);
 # on the circle r 0.9 m / 10 s it takes the tracking RMSE from ~0.2 m to ~0.03-0.05 m.
+# Deviation (switchable per axis, docs/paper.md "Acceleration feedback"): accel_feedback K_a subtracts
+# m_hat * K_a * a_f from eq (18), a_f the derivative of the estimated velocity low-passed at accel_lpf_hz
+# (PX4's MPC_XY_VEL_D_ACC on its 5 Hz-filtered acceleration). Dimensionless: (m/s^2) of command per (m/s^2)
+# measured, range [0, 2]; 0 = the paper (configs/sim.yaml). It buys the phase the faster integrator costs.
+# The daemon restarts its filter on a VO reset, a VO dropout and a pause (companion/daemon/loop.py).
 output:
   thrust_unit: normalized
   thrust_min: 0.05         # keep the motors spinning in flight
@@ -49,16 +54,18 @@ position:
   gain_unit: acceleration  # Lambda in (m/s^2)/m, 1/rho in m/s^2 units (converted by m_hat = hover_hat / g)
   hover_thrust_range: [0.25, 0.85]   # clamp of hover_hat (normalized): m_hat is never 0 or absurd
   accel_feedforward: true  # deviation from eq (18): + m_hat * a_ref (the reference's acceleration)
+  accel_feedback: [0.2, 0.2, 0.0]  # deviation from eq (18): - m_hat * K_a * a_f, K_a in (m/s^2)/(m/s^2), ENU x, y, z
+  accel_lpf_hz: 5.0        # low-pass of a_f (the derivative of the estimated velocity), Hz (PX4: 5)
   k1: [0.02, 0.02, 0.05]
-  k2: [1.75, 1.75, 0.81]
+  k2: [1.2, 1.2, 0.81]
   r1: 1.05
   r2: 1.02
-  lambda: [1.1, 1.1, 5.5]  # (m/s^2) per metre of S
+  lambda: [1.9, 1.9, 5.5]  # (m/s^2) per metre of S
   m: [1.5, 1.5, 1.5]
   alpha: 10.0
   beta: 10.0
   rho1: 2000.0             # W_hat learns slowly: the switching term is a relay (see above)
-  rho2: [10.0, 10.0, 0.54] # Ki = Xi / rho2: 0.17 (x, y: the optimum within the 45 deg floor and the 3 s settling), 1.5 (z)
+  rho2: [3.0, 3.0, 0.54]   # Ki = Xi / rho2: 0.40 (x, y: with K_a 0.2, within the floors, the family's PX4 loops and the step spec), 1.5 (z)
   varsigma: 200.0          # leak varsigma/rho1 = 0.1 /s: W_hat (the switching gain) decays at rest
   xi_floor: 0.8            # deviation (update laws only): Xi = 0 on the ground; ~K2_z so z learns there as in flight
   rbf:

@@ -25,6 +25,12 @@ eq (18) has no feed-forward term (Gamma_d double-dot is part of the lumped uncer
 Deviation, switchable (``position.accel_feedforward``, with ``gain_unit: acceleration`` only; off =
 eq 18): ``u_p = u(eq 18) + m_hat a_ref`` with m_hat = hover_hat / g (neural_fxsmc.py), so a
 curved reference is not left to the adaptive terms to learn (docs/paper.md, "Feed-forward").
+Deviation, switchable per axis (``position.accel_feedback`` K_a, ``gain_unit: acceleration`` only;
+0 = eq 18): ``u_p -= m_hat K_a a_f``, a_f the derivative of the estimated velocity low-passed at
+``accel_lpf_hz`` (companion/control/accel_feedback.py; PX4's MPC_XY_VEL_D_ACC), the damping that
+pays for the eps_hat integrator's phase (docs/paper.md "Acceleration feedback"). Applied before
+the limits, so the anti-windup above is unchanged. Its filter restarts when the caller says the
+velocity is not continuous (``v_continuous=False``: estimator reset, VO dropout, loop paused).
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.control.accel_feedback import VelocityDerivative
 from companion.control.params import ControllerConfig
 from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState
 
@@ -87,6 +94,7 @@ class AttitudeTarget:
     saturated: bool
     hover_thrust: float
     position: NeuralFxSMCOutput
+    accel_fb_enu_m_s2: np.ndarray | None = None
 
     @property
     def euler_d_rad(self) -> np.ndarray:
@@ -168,15 +176,32 @@ class PositionCascade:
         self.tilt_bound_by_extra = self.tilt_max_deg < out.tilt_max_deg
         self._tan_tilt = math.tan(math.radians(self.tilt_max_deg))
         self._ff = config.position.accel_feedforward
+        ka = np.asarray(config.position.accel_feedback, dtype=float)
+        self._ka = ka if bool(np.any(ka != 0.0)) else None  # None: eq (18) exactly, no filter
+        if self._ka is not None and config.position.gain_unit != "acceleration":  # (companion.config refuses it too)
+            raise ValueError("position.accel_feedback != 0 needs gain_unit: acceleration (m_hat K_a a_f)")
+        self.accel = VelocityDerivative(config.position.accel_lpf_hz) if self._ka is not None else None
         self.subsystem = NeuralFxSMC(config.position, seed)
 
-    def step(self, p_enu_m: np.ndarray, v_enu_m_s: np.ndarray, ref: Reference, dt_s: float, adapt: bool = True) -> AttitudeTarget:
+    def reset_accel(self) -> None:
+        """Restart the acceleration-feedback filter (its next step feeds back no acceleration)."""
+        if self.accel is not None:
+            self.accel.reset()
+
+    def step(self, p_enu_m: np.ndarray, v_enu_m_s: np.ndarray, ref: Reference, dt_s: float, adapt: bool = True,
+             v_continuous: bool = True) -> AttitudeTarget:
         """One position step: ``e = p - p_d``, ``e_dot = v - v_d`` (ENU), network input
-        ``[e, e_dot, p_d]`` (Sec IV). Adapts (unless ``adapt`` is False) with anti-windup."""
+        ``[e, e_dot, p_d]`` (Sec IV). Adapts (unless ``adapt`` is False) with anti-windup.
+        ``v_continuous`` False: ``v_enu_m_s`` does not continue the previous step's velocity (an
+        estimator reset, a held VO velocity, a pause): the acceleration filter restarts."""
         sub = self.subsystem
         out = sub.evaluate(p_enu_m - ref.p_enu_m, v_enu_m_s - ref.v_enu_m_s, ref.p_enu_m)
         yaw = ref.yaw_enu_rad
         u = out.u + out.m_hat * ref.a_enu_m_s2 if self._ff else out.u  # deviation: feed-forward (docstring)
+        a_f = None
+        if self._ka is not None:  # deviation: acceleration feedback (docstring), before the limits
+            a_f = self.accel.update(v_enu_m_s, dt_s, v_continuous)
+            u = u - (out.m_hat * self._ka) * a_f
         roll, pitch, thrust, u_lim, thrust_cmd, tilt_cmd, t_sat, tilt_sat = thrust_to_attitude(
             u, yaw, self._tmin, self._tmax, self._tan_tilt
         )
@@ -186,7 +211,7 @@ class PositionCascade:
             q_enu_flu_d=quat_zyx(roll, pitch, yaw), roll_d_rad=roll, pitch_d_rad=pitch, yaw_d_rad=yaw,
             thrust=thrust, thrust_unit=self.thrust_unit, u_p=u, u_p_limited=u_lim,
             thrust_cmd=thrust_cmd, tilt_cmd_rad=tilt_cmd, thrust_saturated=t_sat, tilt_saturated=tilt_sat,
-            saturated=t_sat or tilt_sat, hover_thrust=-float(out.eps_hat[2]), position=out,
+            saturated=t_sat or tilt_sat, hover_thrust=-float(out.eps_hat[2]), position=out, accel_fb_enu_m_s2=a_f,
         )
 
     def snapshot(self) -> NeuralFxSMCState:

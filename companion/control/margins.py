@@ -17,7 +17,16 @@ The loop, per channel (x, y or z), in physical units (docs/paper.md "Margins"):
 - delays: the VO latency ``tau_vo``, the loop period T as a zero-order hold and a one-step
   compute delay: ``exp(-s (tau_vo + T)) (1 - exp(-s T)) / (s T)``.
 
-Open loop ``L(s) = C(s) G_in(s) D(s) / s^2``; without delays and inner loop its characteristic
+With the acceleration feedback (``position.accel_feedback`` K_a, a deviation from eq 18,
+companion/control/accel_feedback.py) the command also gets ``- K_a a_f``, ``a_f`` the backward
+difference of the measured velocity over one period through ``F(s) = 1 / (1 + s / (2 pi f_c))``;
+the acceleration is measured through the same delays as the position, so
+
+    ``L(s) = [C(s) / s^2 + K_a F(s) Dd(s)] G_in(s) D(s)``, ``Dd = (1 - e^{-sT}) / (sT)`` (the difference;
+    in the frequency response F and Dd are the sampled filter's exactly, ``F = k / (1 - (1 - k) e^{-sT})``,
+    ``k = T / (T + 1 / (2 pi f_c))``)
+
+(K_a = 0: the paper's loop). Open loop ``L(s) = C(s) G_in(s) D(s) / s^2``; without delays and inner loop its characteristic
 polynomial is ``m s^3 + Lambda K2' s^2 + (Lambda c1 + Ki K2') s + Ki c1`` (:func:`routh_hurwitz`).
 Margins from the frequency response; closed-loop stability from the roots with the delays in
 Pade form; the step response from a time simulation of the same sampled-data loop
@@ -98,6 +107,8 @@ class Loop:
     period_s: float = 0.01  # the loop period T (0: continuous)
     extra_delay_s: float = 0.0  # added to the latency
     gain: float = 1.0  # a factor on the loop gain
+    accel_gain: float = 0.0  # K_a of the acceleration feedback (deviation from eq 18; 0 = the paper)
+    accel_lpf_hz: float = 5.0  # its low-pass corner f_c
 
     @property
     def delay_s(self) -> float:
@@ -105,17 +116,37 @@ class Loop:
         return self.vo_latency_s + self.period_s + self.extra_delay_s
 
     def rational(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(num, den)`` of L(s) without the delays and the hold."""
+        """``(num, den)`` of L(s) without the delays and the hold (the velocity difference's own
+        half-period delay, with K_a > 0, as a first-order Pade approximant)."""
         lin = self.lin
         n_in, d_in = self.inner.tf()
-        num = (self.gain / self.m) * np.polymul(np.polymul([lin.lam, lin.ki], [lin.k2, lin.c1]), n_in)
-        return num, np.polymul(d_in, [1.0, 0.0, 0.0, 0.0])  # C(s) = (lam s + ki)(k2 s + c1) / (m s); 1/s^2
+        c_num = (self.gain / self.m) * np.polymul([lin.lam, lin.ki], [lin.k2, lin.c1])  # C(s) s m / gain
+        den = [1.0, 0.0, 0.0, 0.0]  # C(s) = (lam s + ki)(k2 s + c1) / (m s); 1/s^2
+        if self.accel_gain > 0:  # + K_a F(s) e^{-sT/2}: F = wf / (s + wf), e^{-sT/2} ~ (1 - sT/4) / (1 + sT/4)
+            wf, q = 2.0 * math.pi * self.accel_lpf_hz, self.period_s / 4.0
+            lp, pd = np.array([1.0, wf]), np.array([q, 1.0])
+            c_num = np.polyadd(np.polymul(np.polymul(c_num, lp), pd),
+                               self.gain * self.accel_gain * wf * np.polymul([-q, 1.0], den))
+            den = np.polymul(np.polymul(den, lp), pd)
+        return np.polymul(c_num, n_in), np.polymul(d_in, den)
 
     def response(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(|L(jw)|, phase in degrees, continuous, at the right branch)``."""
-        num, den = self.rational()
         s = 1j * w
-        h = np.polyval(num, s) / np.polyval(den, s)
+        if self.accel_gain > 0:  # the sampled difference and filter exactly (rational() uses Pade)
+            lin, T = self.lin, self.period_s
+            n_in, d_in = self.inner.tf()
+            tau = 1.0 / (2 * math.pi * self.accel_lpf_hz)
+            if T > 0:  # (1 - z^-1) / (sT) and k / (1 - (1 - k) z^-1), k = T / (T + tau), z = e^{sT}
+                zi, k = np.exp(-s * T), T / (T + tau)
+                f_dd = (1.0 - zi) / (s * T) * k / (1.0 - (1.0 - k) * zi)
+            else:
+                f_dd = 1.0 / (1.0 + s * tau)
+            h = self.gain * ((lin.lam + lin.ki / s) * (lin.c1 + lin.k2 * s) / (self.m * s**2) + self.accel_gain * f_dd)
+            h = h * np.polyval(n_in, s) / np.polyval(d_in, s)
+        else:
+            num, den = self.rational()
+            h = np.polyval(num, s) / np.polyval(den, s)
         phase = np.unwrap(np.angle(h))
         asym = -math.pi * (1.5 if self.lin.ki > 0 else 1.0)  # 1/s^3 (1/s^2 without the integrator)
         phase -= 2 * math.pi * round((phase[0] - asym) / (2 * math.pi))
@@ -188,9 +219,9 @@ def closed_loop_stable(loop: Loop) -> bool:
     return bool(np.all(roots.real < 0))
 
 
-def margins(loop: Loop, step: bool = True) -> Margins:
-    """Phase and gain margins, crossover frequencies, stability and (``step``) the step response."""
-    w = W_GRID
+def margins(loop: Loop, step: bool = True, w: np.ndarray = W_GRID) -> Margins:
+    """Phase and gain margins, crossover frequencies, stability and (``step``) the step response.
+    ``w``: the frequency grid (rad/s, increasing; a coarser one for quick searches)."""
     mag, ph = loop.response(w)
     lm = np.log(mag)
     pm, wc = math.inf, math.nan
@@ -253,8 +284,9 @@ def _plant_ss(loop: Loop):
 def simulate_step(loop: Loop, t_end_s: float = 20.0, step_m: float = 1.0, dt_s: float = 1e-3):
     """Time simulation of the sampled-data loop: the plant + inner loop (exact discretisation at
     ``dt_s``), the position and velocity read ``delay`` late, the controller every ``period_s``
-    (``S = c1 e + K2' e_dot``, ``a_cmd = -gain (Lambda S + eps) / m``, then ``eps += Ki S T``,
-    eq 18/19 linearised), its command applied one period later and held. A step of ``step_m``
+    (``S = c1 e + K2' e_dot``, ``a_cmd = -gain ((Lambda S + eps) / m + K_a a_f)``, then
+    ``eps += Ki S T``, eq 18/19 linearised; ``a_f``: the measured velocity's difference, low-passed
+    as companion.control.accel_feedback does), its command applied one period later and held. A step of ``step_m``
     at t = 0 from rest. Returns ``(t_s, p_m)`` at the controller rate."""
     a, b, c = _plant_ss(loop)
     n = len(b)
@@ -273,13 +305,17 @@ def simulate_step(loop: Loop, t_end_s: float = 20.0, step_m: float = 1.0, dt_s: 
     hist_v = np.zeros(steps + lag + 2)
     x = np.zeros(n)
     eps, u_next, u = 0.0, 0.0, 0.0
+    k_lpf = T / (T + 1.0 / (2.0 * math.pi * loop.accel_lpf_hz))  # accel_feedback.VelocityDerivative's filter
+    a_f, v_prev = 0.0, 0.0
     t_out, p_out = [], []
     for k in range(steps):
         hist_p[k + lag], hist_v[k + lag] = float(c @ x), float(cv @ x)  # measured k + lag from now
         if k % sub == 0:
             u = u_next  # one-step compute delay, then held (ZOH)
             s_ = lin.c1 * (hist_p[k] - step_m) + lin.k2 * hist_v[k]  # hist[k]: the sample of k - lag
-            u_next = -g * (lin.lam * s_ + eps) / m  # eq (18), linear part
+            a_f += k_lpf * ((hist_v[k] - v_prev) / T - a_f)  # measured acceleration (deviation; K_a = 0: unused)
+            v_prev = hist_v[k]
+            u_next = -g * ((lin.lam * s_ + eps) / m + loop.accel_gain * a_f)  # eq (18), linear part, - K_a a_f
             eps += lin.ki * s_ * T  # eq (19), explicit Euler
             t_out.append(k * h)
             p_out.append(float(c @ x))
@@ -339,7 +375,7 @@ class Conditions:
 def channels(p) -> dict[str, int]:
     """``{"xy": 0, "z": 2}`` when x and y have the same gains, else ``{"x": 0, "y": 1, "z": 2}``."""
     same = all(float(np.asarray(getattr(p, k))[0]) == float(np.asarray(getattr(p, k))[1])
-               for k in ("k1", "k2", "lam", "rho2"))
+               for k in ("k1", "k2", "lam", "rho2", "accel_feedback"))
     return {"xy": 0, "z": 2} if same else {"x": 0, "y": 1, "z": 2}
 
 
@@ -358,7 +394,8 @@ def position_loops(p, thrust_unit: str, cond: Conditions = Conditions()) -> dict
         lin = linearise(float(np.asarray(p.k1)[i]), float(np.asarray(p.k2)[i]), p.r1, p.r2, float(np.asarray(p.lam)[i]),
                         float(np.asarray(p.rho2)[i]), p.xi_floor, cond.op)
         inner = LagModel(cond.motor_lag_s) if name == "z" else cond.inner_xy()
-        out[name] = Loop(lin, m, inner, cond.vo_latency_s, cond.period_s, gain=gain)
+        out[name] = Loop(lin, m, inner, cond.vo_latency_s, cond.period_s, gain=gain,
+                         accel_gain=float(np.asarray(p.accel_feedback)[i]), accel_lpf_hz=p.accel_lpf_hz)
     return out
 
 

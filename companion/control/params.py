@@ -47,6 +47,10 @@ class SubsystemParams:
     ``"acceleration"`` (Lambda in (m/s^2)/m, 1/rho in m/s^2 units, converted inside the controller
     by m_hat = hover_hat / g). ``hover_thrust_range``: (lo, hi) of the hover thrust in the output
     unit (clamp of hover_hat; the airframes the validation covers), None for attitude.
+    ``accel_feedforward``: + m_hat a_ref (deviation, cascade.py). ``accel_feedback``: per axis
+    (ENU x, y, z) K_a, dimensionless ((m/s^2) of command per (m/s^2) of measured acceleration),
+    ``accel_lpf_hz`` the low-pass of that measurement (Hz): ``u_p -= m_hat K_a a_f``, a deviation
+    from eq (18) (companion/control/accel_feedback.py; (0, 0, 0) = the paper exactly).
     """
 
     k1: tuple[float, float, float]
@@ -65,6 +69,8 @@ class SubsystemParams:
     gain_unit: str = "output"
     hover_thrust_range: tuple[float, float] | None = None
     accel_feedforward: bool = False
+    accel_feedback: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    accel_lpf_hz: float = 5.0
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ from companion.daemon.control_socket import ControlSocket
 from companion.daemon.estimate import Estimate, EstimateState
 from companion.daemon.inputs import Inputs
 from companion.daemon.link import Link
-from companion.daemon.loop import FixedRateScheduler, control_step, daemon_cascade
+from companion.daemon.loop import FixedRateScheduler, VelocityContinuity, control_step, daemon_cascade
 from companion.daemon.modes import CONTROLLING, Failsafe, Mode
 from companion.daemon.recorder import Recorder
 from companion.daemon.records import LoopControl, LoopRecord
@@ -69,6 +69,7 @@ class Daemon(Inputs):
         self.cfg = cfg
         self.clock_ns = clock_ns
         self.cascade = daemon_cascade(cfg.controller, cfg.failsafe.thrust_max_norm, cfg.failsafe.tilt_max_deg)
+        self.v_continuity = VelocityContinuity()  # restarts the acceleration feedback's filter (loop.py)
         self.estimate = Estimate()
         self.gate = VoGate(GateLimits(cfg.vo.max_jump_m, cfg.vo.max_speed_m_s))
         self.mount = CameraMount.from_rpy_deg(cfg.vo.mount_rpy_deg, cfg.vo.mount_t_m)
@@ -261,7 +262,8 @@ class Daemon(Inputs):
         v = self.link.vehicle
         adapt = (self.mode == Mode.ENGAGED and v.in_offboard and v.armed and self.failsafe == Failsafe.NONE) or (
             self.mode == Mode.SHADOW and self.cfg.shadow_adapt)
-        cmd = control_step(self.cascade, est, ref, 1.0 / self.cfg.rate_hz, adapt)
+        cmd = control_step(self.cascade, est, ref, 1.0 / self.cfg.rate_hz, adapt,
+                           self.v_continuity.check(seq, est.resets, hold))
         tgt = cmd.target
         out = tgt.position
         control = LoopControl(

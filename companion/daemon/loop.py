@@ -50,13 +50,32 @@ def daemon_cascade(controller: ControllerConfig, thrust_max_norm: float, tilt_ma
     return PositionCascade(controller, thrust_max=thrust_max_norm, tilt_max_deg=tilt_max_deg)
 
 
-def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, dt_s: float, adapt: bool) -> Command:
-    """One position step for the vehicle. Pure apart from the cascade's adaptation state.
+class VelocityContinuity:
+    """Is this step's velocity continuous with the previous control step's? The acceleration
+    feedback (``position.accel_feedback``, companion/control/accel_feedback.py) differentiates the
+    velocity; a velocity that jumps without the vehicle accelerating must restart its filter, not
+    reach the vehicle as an acceleration spike. Not continuous: the first control step, a step
+    after one or more loops without control (``seq`` not the previous + 1: the loop paused), an
+    estimator reset (``EstimateState.resets`` changed: the VO relocalised), entering or leaving the
+    VO hold (the daemon feeds zero velocity while VO is stale)."""
+
+    def __init__(self) -> None:
+        self._last: tuple[int, int, bool] | None = None
+
+    def check(self, seq: int, resets: int, vo_hold: bool) -> bool:
+        last, self._last = self._last, (seq, resets, vo_hold)
+        return last is not None and last == (seq - 1, resets, vo_hold)
+
+
+def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, dt_s: float, adapt: bool,
+                 v_continuous: bool = True) -> Command:
+    """One position step for the vehicle. Pure apart from the cascade's adaptation state (and its
+    acceleration filter, restarted when ``v_continuous`` is False: :class:`VelocityContinuity`).
 
     ``est`` and ``ref`` are in the mission frame (ENU); the cascade's output is already limited
     (tilt, thrust); this only changes frames and checks the result once.
     """
-    target = cascade.step(est.p_enu_m, est.v_enu_m_s, ref, dt_s, adapt=adapt)
+    target = cascade.step(est.p_enu_m, est.v_enu_m_s, ref, dt_s, adapt=adapt, v_continuous=v_continuous)
     # the one finiteness check: everything the command is built from (rotations of finite unit
     # quaternions stay finite)
     if not (target.finite and math.isfinite(est.yaw_vo_from_mission_rad)):

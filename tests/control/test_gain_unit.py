@@ -22,7 +22,7 @@ from ._helpers import G, MASS_KG, fly_point_mass, hovering
 def _accel(cfg, lam=(2.0, 2.0, 4.0), rho1=0.5, rho2=(1.0, 1.0, 0.05), varsigma=0.05, rng=(0.15, 0.85), w0=0.0):
     p = dataclasses.replace(cfg.position, gain_unit="acceleration", hover_thrust_range=rng, lam=lam,
                             k2=(0.6, 0.6, 0.6), rho1=np.array([rho1] * 3), rho2=np.array(rho2, float), varsigma=varsigma,
-                            xi_floor=0.2, accel_feedforward=False,
+                            xi_floor=0.2, accel_feedforward=False, accel_feedback=(0.0, 0.0, 0.0),
                             rbf=dataclasses.replace(cfg.position.rbf, weight_init=w0))
     return dataclasses.replace(cfg, position=p)
 

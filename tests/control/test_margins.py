@@ -3,6 +3,8 @@
 - phase margin: an extra delay of PM / w_c puts the loop on the edge (the oscillation neither
   grows nor decays); 0.8 of it decays, 1.2 grows;
 - gain margin: the loop gain times 10^(GM/20) likewise;
+- both with the acceleration feedback (K_a > 0: the margin's model includes the term and its
+  low-pass, the simulation computes it from the measured velocity as the controller does);
 - Routh-Hurwitz agrees with the roots of the characteristic polynomial;
 - the PX4 attitude model agrees with px4_like's attitude P + rate PID flown on a rigid body.
 """
@@ -22,20 +24,34 @@ LOOPS = {
     "px4-inner": M.Loop(M.Linearised(c1=1.0, k2=0.8, lam=3.0, ki=0.3), 1.0, M.PX4AttitudeModel(), 0.05, 0.01),
     "lag-inner": M.Loop(M.Linearised(c1=1.05, k2=1.2, lam=1.5, ki=0.2), 1.0, M.LagModel(0.15), 0.05, 0.01),
     "z-output-unit": M.Loop(M.Linearised(c1=1.1, k2=0.45, lam=0.6, ki=0.9), 0.4 / M.G_M_S2, M.LagModel(0.05), 0.03, 0.01),
+    # the acceleration feedback (deviation from eq 18): K_a on the measured velocity's difference, low-passed
+    "accel-feedback-lag": M.Loop(M.Linearised(c1=1.0, k2=1.2, lam=1.8, ki=0.4), 1.0, M.LagModel(0.15), 0.05, 0.01,
+                                 accel_gain=0.3, accel_lpf_hz=5.0),
+    "accel-feedback-px4": M.Loop(M.Linearised(c1=1.0, k2=0.8, lam=3.0, ki=0.3), 1.0, M.PX4AttitudeModel(), 0.05, 0.01,
+                                 accel_gain=0.5, accel_lpf_hz=8.0),
 }
 
 
+def _amplitude(t: np.ndarray, e: np.ndarray, w: float) -> float:
+    """Amplitude of the component at ``w`` of ``e`` (least squares: sin, cos, and a linear trend that
+    takes the slow step tail out, which otherwise hides a fast oscillation at the phase crossover)."""
+    a = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t), t - t.mean()])
+    c = np.linalg.lstsq(a, e, rcond=None)[0]
+    return float(math.hypot(c[0], c[1]))
+
+
 def _growth(loop: M.Loop, w: float, t_end_s: float = 40.0) -> float:
-    """Peak |error| over the last 3 periods of the oscillation at ``w`` over the 3 before."""
+    """Amplitude of the oscillation at ``w`` over the last 3 of its periods, over the 3 before."""
     t, p = M.simulate_step(loop, t_end_s=t_end_s)
     if t[-1] < t_end_s - 0.1:  # the simulation stopped: it grew past 1e6 times the step
         return math.inf
-    e = np.abs(p - 1.0)
+    e = p - 1.0
     period = 2 * math.pi / w
     late, before = t > t_end_s - 3 * period, (t > t_end_s - 6 * period) & (t <= t_end_s - 3 * period)
-    if e[before].max() < 1e-9:  # decayed to rounding already
+    a_before = _amplitude(t[before], e[before], w)
+    if a_before < 1e-9:  # decayed to rounding already
         return 0.0
-    return float(e[late].max() / e[before].max())
+    return _amplitude(t[late], e[late], w) / a_before
 
 
 @pytest.mark.parametrize("name", list(LOOPS))
@@ -114,3 +130,11 @@ def test_px4_attitude_model_matches_px4_like_on_a_rigid_body():
         assert abs(h_sim) == pytest.approx(abs(h_model), rel=0.05)
         # the sampled inner loop (250 Hz, hold) adds ~ w * 6 ms of phase lag the model leaves out
         assert math.degrees(np.angle(h_sim / h_model)) == pytest.approx(0.0, abs=3.0 + math.degrees(w * 0.006))
+
+
+def test_accel_feedback_buys_phase_margin():
+    """K_a > 0 raises the phase margin of the same loop at the floors (150 ms lag + 50 ms VO):
+    the reason the term exists (docs/paper.md "Acceleration feedback")."""
+    base = M.Loop(M.Linearised(c1=1.0, k2=1.2, lam=1.8, ki=0.4), 1.0, M.LagModel(0.15), 0.05, 0.01)
+    pm = {ka: M.margins(dataclasses.replace(base, accel_gain=ka), step=False).phase_margin_deg for ka in (0.0, 0.2)}
+    assert pm[0.2] > pm[0.0] + 5.0, pm

@@ -39,8 +39,31 @@ def test_shipped_xy_gains_are_feasible_and_beat_the_previous(problem):
 
 
 def test_px4_default_gains_miss_the_phase_floor(problem):
-    px4 = problem.evaluate_lin(T.Point(math.nan, math.nan, math.nan, M.Linearised(0.95, 1.0, 1.8, 0.4)))
+    """Without their acceleration term PX4's gains have ~34 deg at the floors; with it (as the sweep flies
+    them, MPC_XY_VEL_D_ACC 0.2) ~43: under the 45 deg floor either way."""
+    bare = T.Problem(problem.p, "xy", kd=0.0)
+    px4 = bare.evaluate_lin(T.Point(math.nan, math.nan, math.nan, T.PX4_XY))
     assert not px4.feasible and px4.detail["pm"] < 40.0, px4.detail
+    flown = T.Problem(problem.p, "xy", kd=T.PX4_XY_VEL_D_ACC)
+    px4 = flown.evaluate_lin(T.Point(math.nan, math.nan, math.nan, T.PX4_XY))
+    assert not px4.feasible and 40.0 < px4.detail["pm"] < 45.0, px4.detail
+
+
+def test_shipped_xy_gains_hold_the_family_margins_and_the_step_tail():
+    """The x/y gains with their K_a (configs/vehicle.yaml) against the PX4 attitude loops of 40 family
+    airframes of seed 1 (the tuning family, not the sweep's): PM >= 35 deg, GM >= 6 dB; the 0.5 m step's
+    tail 4-6 s after it within 1.2 cm RMS (VO 10 and 80 ms); the disturbance RMSE at PX4's level."""
+    fam = T.Problem(load_controller_config(ROOT / "configs" / "vehicle.yaml").position, "xy", family=40)
+    p = fam.p
+    assert fam.kd == pytest.approx(0.2)
+    pt = fam.evaluate(float(p.lam[0]), float(p.k2[0]), float(p.rho2[0]))
+    d = pt.detail
+    assert pt.feasible and d["family_pm"] >= T.FAMILY_PM_MIN and d["family_gm"] >= T.FAMILY_GM_MIN, d
+    for vo in (0.01, 0.08):
+        t, x = M.simulate_step(fam.loop(pt.lin, M.Conditions(vo_latency_s=vo)), t_end_s=6.5, dt_s=0.005)
+        w = (t >= 4.0) & (t < 6.0)
+        assert 0.5 * float(np.sqrt(np.mean((x[w] - 1.0) ** 2))) <= 0.012, vo
+    assert d["rmse_step_10_15"] < 0.05 and d["rmse_gust_25_30"] < 0.069, d  # PX4 as flown: 0.037, 0.069 m
 
 
 def test_disturbance_simulation_settles_to_zero_with_an_integrator(problem):

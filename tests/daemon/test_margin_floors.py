@@ -57,10 +57,10 @@ def test_preflight_rows_and_run_refusal_name_channel_margin_and_shortfall():
     strict = load_daemon_config(SITL, {"margins.phase_min_deg": 60})
     bad = [r for r in pf.margin_checks(strict) if not r.ok]
     assert [r.name for r in bad] == ["margins xy", "margins z"]
-    assert "phase margin 45.1 deg < 60 deg floor (short by 14.9 deg)" in bad[0].value, bad[0].value
+    assert "phase margin 47.0 deg < 60 deg floor (short by 13.0 deg)" in bad[0].value, bad[0].value
     p = _cli("run", "--config", str(SITL), "--set", "margins.phase_min_deg=60", "--check")
     assert p.returncode == 2
-    assert "refusing" in p.stderr and "margins xy" in p.stderr and "short by 14.9 deg" in p.stderr, p.stderr
+    assert "refusing" in p.stderr and "margins xy" in p.stderr and "short by 13.0 deg" in p.stderr, p.stderr
     ok = _cli("run", "--config", str(SITL), "--check")
     assert ok.returncode == 0, ok.stderr
 
@@ -76,6 +76,7 @@ def test_old_vehicle_gains_are_refused(tmp_path):
                             "k2": [0.45, 0.45, 0.45], "r1": 1.05, "r2": 1.02, "lambda": [0.51, 0.51, 0.6],
                             "rho1": 500.0, "rho2": [100.0, 100.0, 0.5], "varsigma": 50.0, "xi_floor": 0.2})
     del raw["position"]["hover_thrust_range"]
+    del raw["position"]["accel_feedback"], raw["position"]["accel_lpf_hz"]  # (they came with issue 9's re-check)
     old.write_text(yaml.safe_dump(raw))
     daemon = tmp_path / "d.yaml"
     daemon.write_text((SITL.read_text()).replace("controller: ../vehicle.yaml", f"controller: {old}"))

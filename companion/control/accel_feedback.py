@@ -1,0 +1,65 @@
+"""Acceleration feedback: the measured acceleration, from the estimated velocity (numpy only).
+
+A documented deviation from eq (18) (docs/paper.md "Acceleration feedback"), switchable per axis
+by ``position.accel_feedback`` (0 = the paper exactly): the position command gets
+
+    u_p = u(eq 18) - m_hat K_a a_f                                   (deviation, not in the paper)
+
+with ``K_a`` = diag(``accel_feedback``), dimensionless ((m/s^2) of command per (m/s^2) measured),
+``m_hat`` = hover_hat / g (output unit per m/s^2, neural_fxsmc.py) and ``a_f`` the derivative of
+the estimated velocity ``v_enu_m_s`` (ENU, m/s), low-passed at ``accel_lpf_hz`` (first order):
+
+    a_raw[k] = (v[k] - v[k-1]) / dt,   a_f[k] = a_f[k-1] + dt / (dt + 1 / (2 pi f_c)) (a_raw[k] - a_f[k-1])
+
+It is PX4's ``MPC_XY_VEL_D_ACC`` (the velocity loop's D term on the measured acceleration, PX4
+low-passes it at 5 Hz): damping that acts ahead of the position error, which buys the phase the
+eps_hat integrator of eq (19) costs (docs/paper.md "Margins").
+
+:class:`VelocityDerivative` holds the filter state. It restarts (``a_f = 0``, the next velocity is
+the new reference) when told the velocity is not continuous with the previous step (an estimator
+reset, a VO dropout's held velocity, the loop paused), after a non-finite velocity or ``dt``, and on
+:meth:`reset`: a velocity step that is not a motion never becomes an acceleration spike.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class VelocityDerivative:
+    """First-order low-passed backward difference of a velocity (ENU, m/s) -> acceleration (m/s^2).
+
+    ``lpf_hz``: the low-pass corner (Hz, > 0). :meth:`update` returns ``a_f`` (3,) in m/s^2 (a new
+    array each call); ``a_enu_m_s2`` is the last one (zeros after a restart).
+    """
+
+    def __init__(self, lpf_hz: float):
+        if not (lpf_hz > 0 and math.isfinite(lpf_hz)):
+            raise ValueError(f"lpf_hz = {lpf_hz!r}: allowed a finite number > 0")
+        self.tau_s = 1.0 / (2.0 * math.pi * lpf_hz)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous velocity: the next :meth:`update` returns zeros and starts anew."""
+        self._v_prev: np.ndarray | None = None
+        self.a_enu_m_s2 = np.zeros(3)
+
+    def update(self, v_enu_m_s: np.ndarray, dt_s: float, continuous: bool = True) -> np.ndarray:
+        """The filtered acceleration after velocity ``v_enu_m_s`` (3,), ``dt_s`` after the previous
+        one. ``continuous`` False: the velocity is not continuous with the previous (restart).
+        A non-finite velocity or ``dt_s`` restarts the filter and returns zeros (the state stays finite)."""
+        v = np.asarray(v_enu_m_s, dtype=float)
+        if not (continuous and math.isfinite(dt_s) and dt_s > 0):
+            self.reset()
+        if not math.isfinite(sum(v.tolist())):
+            self.reset()
+            return self.a_enu_m_s2.copy()
+        prev, self._v_prev = self._v_prev, v.copy()
+        if prev is None:
+            return self.a_enu_m_s2.copy()
+        k = dt_s / (dt_s + self.tau_s)
+        a = self.a_enu_m_s2 + k * ((v - prev) / dt_s - self.a_enu_m_s2)
+        self.a_enu_m_s2 = a
+        return a.copy()

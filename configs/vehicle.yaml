@@ -14,20 +14,21 @@
 # attitude-loop model, VO 60 ms), subject to
 #   - phase >= 45 deg and gain >= 6 dB (high and low side) at the daemon's floors (150 ms inner-loop lag +
 #     50 ms VO + the 100 Hz loop; z: 30 ms motors);
-#   - phase >= 35 deg and gain >= 6 dB against the PX4 attitude loops (gains x0.7-1.3, motors 20-80 ms,
+#   - phase >= 35 deg and gain >= 5 dB against the PX4 attitude loops (gains x0.7-1.3, motors 20-80 ms,
 #     VO 10-80 ms) of 40 airframes of the robustness family drawn with seed 1 (`--family 40`; the sweep
 #     judges seed 0). K_a lifts the phase at the crossover but also the loop gain above it, where PX4's
-#     attitude loop with slow motors resonates (~9 rad/s): K_a 0.3 leaves 4.5 dB there, 0.2 keeps 6;
+#     attitude loop with slow motors resonates (~9 rad/s): K_a 0.3 leaves <= 4.5 dB there, 0.2 keeps 5-6;
 #   - a 0.5 m step with no more than 10 % overshoot, settled to 5 cm within 3 s, and within 1.2 cm RMS
 #     4-6 s after it (the integrator's tail; tests/sim's 2 cm hold check) at VO 10 and 80 ms (PX4 model).
-# Chosen: x/y Lambda 1.9 (m/s^2)/m, K2 1.2 s, rho2 3 (Ki = Xi / rho2 = 0.40 /s^2 per m), K_a 0.2 at 5 Hz
+# Chosen: x/y Lambda 2.1 (m/s^2)/m, K2 1.25 s, rho2 2.6 (Ki = Xi / rho2 = 0.48 /s^2 per m), K_a 0.2 at 5 Hz
 #   (was Lambda 1.1, K2 1.75, Ki 0.17, no K_a; PX4's defaults are MPC_XY_P 0.95, VEL_P/I/D_ACC 1.8/0.4/0.2):
-#   RMSE 0.039 m over s 10-15 after the step (was 0.127; PX4 0.037), 0.061 m with gusts (was 0.104; PX4 0.069);
-#   step overshoot 4.6 %, settled in 1.85 / 1.70 s at VO 10 / 80 ms (was 0 %, 2.82 / 2.68 s);
-#   z unchanged (Lambda 5.5, K2 0.81, Ki 1.5, no K_a).
+#   RMSE 0.030 m over s 10-15 after the step (was 0.127; PX4 0.037), 0.053 m with gusts (was 0.104; PX4 0.069);
+#   step overshoot 0.9 / 0.2 %, settled in 1.92 / 1.76 s at VO 10 / 80 ms (was 0 %, 2.82 / 2.68 s); family worst
+#   35.9 deg / 5.4 dB. (First choice, Lambda 1.9, K2 1.2, rho2 3: 0.039 / 0.061 m, 6.1 dB; its e2e jump hold was
+#   5.02-5.04 cm, just over the issue's 5 cm.) z unchanged (Lambda 5.5, K2 0.81, Ki 1.5, no K_a).
 # Measured (`companion margins --config configs/vehicle.yaml [--inner-lag 0.15]`, 2026-12-16):
-#   floors (150 ms lag + 50 ms VO, 100 Hz):  x/y PM 47.0 deg, GM 18.9 dB, low-side GM 20.2 dB, w_c 2.19 rad/s; z PM 45.9 deg, GM 11.9 dB
-#   PX4 P + rate PID (default gains), VO 50 ms: x/y PM 47.7 deg, GM 9.8 dB, w_c 2.28 rad/s; step 4.7 %, 1.77 s to 10 %
+#   floors (150 ms lag + 50 ms VO, 100 Hz):  x/y PM 47.0 deg, GM 17.9 dB, low-side GM 21.0 dB, w_c 2.48 rad/s; z PM 45.9 deg, GM 11.9 dB
+#   PX4 P + rate PID (default gains), VO 50 ms: x/y PM 47.4 deg, GM 8.7 dB, w_c 2.62 rad/s; step 0.5 %, 1.84 s to 10 %
 # Offline flights (python -m tests.sim.flight) and end to end on light_quad: README "Robustness sweep".
 # K1 small and r1, r2 near 1 keep the loop near-linear (r2 = 1.1 lost damping at small speeds).
 # The switching gain |W^T Phi| sig^chi(S) is a relay near S = 0 (chi -> 0); any relay gain
@@ -57,15 +58,15 @@ position:
   accel_feedback: [0.2, 0.2, 0.0]  # deviation from eq (18): - m_hat * K_a * a_f, K_a in (m/s^2)/(m/s^2), ENU x, y, z
   accel_lpf_hz: 5.0        # low-pass of a_f (the derivative of the estimated velocity), Hz (PX4: 5)
   k1: [0.02, 0.02, 0.05]
-  k2: [1.2, 1.2, 0.81]
+  k2: [1.25, 1.25, 0.81]
   r1: 1.05
   r2: 1.02
-  lambda: [1.9, 1.9, 5.5]  # (m/s^2) per metre of S
+  lambda: [2.1, 2.1, 5.5]  # (m/s^2) per metre of S
   m: [1.5, 1.5, 1.5]
   alpha: 10.0
   beta: 10.0
   rho1: 2000.0             # W_hat learns slowly: the switching term is a relay (see above)
-  rho2: [3.0, 3.0, 0.54]   # Ki = Xi / rho2: 0.40 (x, y: with K_a 0.2, within the floors, the family's PX4 loops and the step spec), 1.5 (z)
+  rho2: [2.6, 2.6, 0.54]   # Ki = Xi / rho2: 0.48 (x, y: with K_a 0.2, within the floors, the family's PX4 loops and the step spec), 1.5 (z)
   varsigma: 200.0          # leak varsigma/rho1 = 0.1 /s: W_hat (the switching gain) decays at rest
   xi_floor: 0.8            # deviation (update laws only): Xi = 0 on the ground; ~K2_z so z learns there as in flight
   rbf:

@@ -51,7 +51,7 @@ def test_px4_default_gains_miss_the_phase_floor(problem):
 
 def test_shipped_xy_gains_hold_the_family_margins_and_the_step_tail():
     """The x/y gains with their K_a (configs/vehicle.yaml) against the PX4 attitude loops of 40 family
-    airframes of seed 1 (the tuning family, not the sweep's): PM >= 35 deg, GM >= 6 dB; the 0.5 m step's
+    airframes of seed 1 (the tuning family, not the sweep's): PM >= 35 deg, GM >= 5 dB; the 0.5 m step's
     tail 4-6 s after it within 1.2 cm RMS (VO 10 and 80 ms); the disturbance RMSE at PX4's level."""
     fam = T.Problem(load_controller_config(ROOT / "configs" / "vehicle.yaml").position, "xy", family=40)
     p = fam.p

@@ -173,6 +173,10 @@ class DaemonConfig:
     checkpoint_path: str | None = setting(Text(nullable=True), None, key="checkpoint.path")
     checkpoint_interval_s: float = setting(Num(0.1, 60), 1.0, key="checkpoint.interval_s")
     watchdog: bool = setting(Flag(), True, key="systemd.watchdog")
+    # every uploaded reference is checked against these (and failsafe.geofence) before it is flown
+    upload_max_speed_m_s: float = setting(Num(0.1, 20.0, unit="m/s"), 3.0, key="upload.max_speed_m_s")
+    upload_max_accel_m_s2: float = setting(Num(0.1, 30.0, unit="m/s^2"), 5.0, key="upload.max_accel_m_s2")
+    upload_max_step_m: float = setting(Num(0.01, 10.0, unit="m"), 1.0, key="upload.max_step_m")
     margins: Floors = Floors()
 
     def as_metadata(self) -> dict[str, Any]:

@@ -58,6 +58,11 @@ engage:
   stream_s: 1.0                      # setpoints streamed this long before OFFBOARD is requested
   takeoff_alt_m: 1.0
 
+upload:                              # every uploaded reference is checked before it is flown (refused, with
+  max_speed_m_s: 3.0                 # which limit and by how much): inside failsafe.geofence (required), and
+  max_accel_m_s2: 5.0                # its speed, acceleration and steps (a jump, or the jump from where the
+  max_step_m: 1.0                    # reference is now) below these
+
 recorder:
   dir: runs/daemon
   rotate_mb: 256
@@ -65,8 +70,10 @@ recorder:
   queue: 4096
 
 socket:
-  unix: runs/daemon/control.sock
-  tcp_port: null
+  unix: runs/daemon/control.sock     # mode 0600 (0660 in group); peers checked by SO_PEERCRED: our uid or group
+  group: null                        # a group name or gid whose members may use the socket
+  tcp_port: null                     # 127.0.0.1 only; has no peer credentials (any local user):
+  tcp_allow: false                   # ... so it opens only with tcp_allow: true
 
 checkpoint:
   path: runs/daemon/adaptation.json

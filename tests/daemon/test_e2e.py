@@ -5,7 +5,8 @@ each flight ends landed and disarmed. What they show (issue 5, "Done when"):
 
 1. VO forwarded and fused, origin set; preflight passes; OFFBOARD entered by the daemon; a
    take-off, hover and a setpoint jump (RMSE after settling measured on the truth, asserted in
-   its own test); pilot takeover with sticks and re-engage; geofence -> LAND; one loop record
+   its own test); pilot takeover with sticks and re-engage; a reference outside the geofence refused,
+   the pilot climbing out of it and handing back to OFFBOARD -> LAND; one loop record
    per period, contiguous sequence numbers.
 2. A VO relocalisation (reset forwarded, estimate re-based, no failsafe); VO stopped for less
    than the grace (held, recovered); then VO NaN -> LAND; no NaN reaches the vehicle.
@@ -145,10 +146,19 @@ def test_flight_hover_jumps_takeover_geofence(rig):
     wait_for("OFFBOARD again", lambda: mock.status()["nav_state"] == "Offboard", 6, diag=_diag(rig))
     wait_for("engaged", lambda: d.status()["mode"] == "engaged", 3, diag=_diag(rig))
 
-    # geofence: a setpoint above the fence top (2.2 m) -> LAND when the vehicle crosses it
+    # geofence: the daemon refuses a reference above the fence top (2.2 m) ...
     r = d.request({"cmd": "upload", "trajectory": {"type": "setpoint", "p_enu_m": [0.0, 0.0, 2.7],
                                                     "yaw_enu_rad": math.pi / 2}})
-    assert r["ok"], r
+    assert not r["ok"] and "geofence" in r["error"] and "z by 0.50 m" in r["error"], r
+    # ... so the vehicle leaves it another way: the pilot climbs above it in Position mode and hands back to
+    # OFFBOARD, where PX4 flies the daemon's stream and the daemon's failsafes apply again -> LAND
+    pilot.sticks = (0.0, 0.6, 0.5, 0.0)  # roll, pitch or yaw take over (COM_RC_STICK_OV), not throttle
+    wait_for("Position mode", lambda: mock.status()["nav_state"] == "Position", 5, diag=_diag(rig))
+    pilot.sticks = (0.0, 0.0, 0.85, 0.0)  # climb
+    wait_for("above the fence", lambda: d.status()["p_enu_m"][2] > 2.3, 20, diag=_diag(rig))
+    pilot.sticks = (0.0, 0.0, 0.5, 0.0)
+    assert d.status()["mode"] == "taken_over" and d.status()["failsafe"] == "none"  # the pilot flies: not ours
+    pilot.command(176, 1, 6)  # MAV_CMD_DO_SET_MODE: custom mode, PX4 main mode OFFBOARD
     wait_for("geofence failsafe -> Land", lambda: mock.status()["nav_state"] == "Land", 10, diag=_diag(rig))
     assert d.status()["failsafe"] == "geofence"
     _landed(rig)
@@ -169,7 +179,7 @@ def test_flight_hover_jumps_takeover_geofence(rig):
     assert abs(np.median(periods) - 0.01) < 0.0005
     assert st["record_drops"] == 0
     events = [m["kind"] for _, m in read_mcap(path).messages["/events"]]
-    for kind in ("ready", "failsafe_geofence", "mission_start", "takeoff_done", "hold"):
+    for kind in ("ready", "failsafe_geofence", "mission_start", "takeoff_done", "hold", "upload_refused"):
         assert kind in events, events
 
     # the log replays exactly: every recorded command comes out of the controller again

@@ -255,6 +255,7 @@ class ControlSocket(ControlServer):
             "mission": {"active": isinstance(d.ref_source, UploadedTrajectory),
                         "t_s": (d.clock_ns() - d.ref_t0_ns) * 1e-9, "pending": d.pending_mission is not None},
             "takeoff": d.takeoff,
+            "engage_pending": d.engage_pending,  # what a pending engage awaits (null: none)
             "loops": st.loops,
             "overruns": st.overruns,
             "missed_deadlines": st.missed_deadlines,

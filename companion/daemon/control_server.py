@@ -63,7 +63,11 @@ class ControlServer:
             finally:
                 os.umask(old)
             if group is not None:
-                os.chown(path, -1, group)
+                try:
+                    os.chown(path, -1, group)
+                except PermissionError:
+                    raise PermissionError(f"socket.group = {group}: cannot give {path} to that group (the daemon's "
+                                          "user must be a member of it)") from None
             os.chmod(path, 0o600 if group is None else 0o660)
         if tcp_port is not None:
             self.servers.append(await asyncio.start_server(self._client, "127.0.0.1", tcp_port, limit=LINE_LIMIT_BYTES))

@@ -179,10 +179,12 @@ class ControlSocket:
             "loops": st.loops,
             "overruns": st.overruns,
             "missed_deadlines": st.missed_deadlines,
+            "deadline_miss_pct": d.deadline_miss_pct if math.isfinite(d.deadline_miss_pct) else None,
             "record_drops": d.recorder.drops,
             "setpoints_sent": d.link.stats.setpoints_sent if d.link else 0,
             "odometry_sent": d.link.stats.odometry_sent if d.link else 0,
             "link_errors": d.link.stats.handler_errors if d.link else 0,
+            "link_rx": d.link.rx_stats() if d.link else None,  # pinned vehicle, dropped senders (issue 12)
             "recording": d.recorder.current_path,
         }
 

@@ -18,6 +18,10 @@ What goes out (PX4's receiving side is ``src/modules/mavlink/mavlink_receiver.cp
 - COMMAND_LONG: DO_SET_MODE (OFFBOARD), NAV_LAND, ARM_DISARM; PARAM_REQUEST_READ.
 
 What comes in is tracked in `VehicleState` (armed, PX4 main/sub mode, estimator flags, ...).
+
+Trust on the receive side (issue 12), in `companion.daemon.link_rx`: the vehicle pinned to one
+UDP address (nothing read from or sent to any other), the read drain bounded per event-loop turn.
+PARAM_VALUE is kept only for the names the daemon asked for (at most `MAX_PARAMS`).
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ os.environ.setdefault("MAVLINK20", "1")  # ODOMETRY (id 331) exists only in MAVL
 from pymavlink import mavutil  # noqa: E402
 
 from companion.daemon.config import LinkConfig  # noqa: E402 (defaults and limits declared once, there)
+from companion.daemon.link_rx import RxGuard  # noqa: E402
 from companion.frames import enu_to_ned, flu_to_frd, q_ned_frd_from_q_enu_flu, quat_to_rot  # noqa: E402
 from companion.validate import default_of, spec_of  # noqa: E402
 
@@ -52,6 +57,8 @@ TYPE_MASK_IGNORE_RATES = (
     | mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
 )
 ESTIMATOR_POS_HORIZ_REL = 8
+#: At most this many parameter names are asked for (and so kept) on one link.
+MAX_PARAMS = 256
 
 
 def px4_mode_name(custom_mode: int) -> str:
@@ -134,9 +141,17 @@ class LinkStats:
     handler_errors: int = 0
     last_error: str = ""
     rx_t0_s: float = field(default_factory=time.monotonic)
+    rx_datagrams: int = 0
+    bad_frames: int = 0  # BAD_DATA: not MAVLink, bad CRC, unknown id (robust parsing)
+    foreign_datagrams: int = 0  # from an address other than the pinned vehicle's: dropped unparsed
+    unpinned_dropped: int = 0  # before the vehicle's address was known: datagrams without a vehicle frame
+    params_ignored: int = 0  # PARAM_VALUE for a name the daemon did not ask for
+    rx_yields: int = 0  # read drains cut by the budget (the rest read on the next loop turn)
+    vehicle_msgs: int = 0  # frames of the vehicle's sysid/compid (for the loss figure)
+    vehicle_lost: int = 0  # sequence gaps of those frames
 
 
-class Link:
+class Link(RxGuard):
     """One pymavlink connection read with ``loop.add_reader`` (no thread, never blocks the loop).
 
     ``clock_ns`` is the process's one monotonic clock; ODOMETRY and TIMESYNC use it.
@@ -154,9 +169,15 @@ class Link:
         odometry_rate_hz: float = default_of(LinkConfig, "odometry_rate_hz"),
         origin_lat_lon_alt: tuple[float, float, float] = default_of(LinkConfig, "origin_lat_lon_alt"),
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        vehicle_address: str | None = default_of(LinkConfig, "vehicle_address"),
+        rx_budget: int = default_of(LinkConfig, "rx_budget"),
+        rx_budget_ms: float = default_of(LinkConfig, "rx_budget_ms"),
     ) -> None:
         device, baud = parse_endpoint(url)
         spec_of(LinkConfig, "odometry_rate_hz").check("link.odometry_rate_hz", odometry_rate_hz)  # the config's range
+        spec_of(LinkConfig, "vehicle_address").check("link.vehicle_address", vehicle_address)
+        spec_of(LinkConfig, "rx_budget").check("link.rx_budget", rx_budget)
+        spec_of(LinkConfig, "rx_budget_ms").check("link.rx_budget_ms", rx_budget_ms)
         kw = {"baud": baud} if baud else {}
         self.conn = mavutil.mavlink_connection(device, source_system=sysid, source_component=compid,
                                                dialect="common", autoreconnect=True, **kw)
@@ -171,8 +192,10 @@ class Link:
         self.vehicle = VehicleState()
         self.stats = LinkStats()
         self.on_message: list[Callable] = []
-        self.params: dict[str, float] = {}
+        self.params: dict[str, float] = {}  # only names asked for (`read_param`), at most MAX_PARAMS
+        self._param_names: set[str] = set()
         self._param_waiters: dict[str, asyncio.Future] = {}
+        self._init_rx(vehicle_address, rx_budget, rx_budget_ms)  # the vehicle's address, the read budget
         self._last_odom_us = -(10**18)
         self._origin_sent_t_s = -math.inf
         self._tasks: list[asyncio.Task] = []
@@ -195,24 +218,7 @@ class Link:
             t.cancel()
         self.conn.close()
 
-    # ------------------------------------------------------------------ receive
-    def _on_readable(self) -> None:
-        while True:
-            try:
-                msg = self.conn.recv_msg()
-            except (OSError, mavutil.mavlink.MAVError):
-                return
-            if msg is None:
-                return
-            self.stats.rx_msgs += 1
-            try:
-                self._handle(msg)
-                for cb in self.on_message:
-                    cb(msg)
-            except Exception as exc:  # a malformed message must never stop the link (or the loop)
-                self.stats.handler_errors += 1
-                self.stats.last_error = f"{msg.get_type()}: {type(exc).__name__}: {exc}"
-
+    # ------------------------------------------------------------------ receive (drain and trust: companion.daemon.link_rx)
     def _handle(self, msg) -> None:
         t = msg.get_type()
         now = self.now_s()
@@ -242,6 +248,9 @@ class Link:
                     self.vehicle = replace(v, timesync_offset_ns=offset, timesync_rtt_ms=rtt_ns / 1e6)
         elif t == "PARAM_VALUE" and from_vehicle:
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode().rstrip("\x00")
+            if name not in self._param_names:  # only what was asked for: bounded, and nobody forges the rest
+                self.stats.params_ignored += 1
+                return
             self.params[name] = decode_param_value(msg)
             fut = self._param_waiters.pop(name, None)
             if fut is not None and not fut.done():
@@ -335,7 +344,12 @@ class Link:
         self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
 
     async def read_param(self, name: str, timeout_s: float = 2.0, retries: int = 3) -> float:
-        """PARAM_REQUEST_READ by name; raises TimeoutError naming the parameter."""
+        """PARAM_REQUEST_READ by name; raises TimeoutError naming the parameter (ValueError beyond
+        `MAX_PARAMS` names: the names asked for are the only ones kept)."""
+        if name not in self._param_names:
+            if len(self._param_names) >= MAX_PARAMS:
+                raise ValueError(f"parameter {name}: more than {MAX_PARAMS} parameter names asked for on one link")
+            self._param_names.add(name)
         for _ in range(retries):
             fut = asyncio.get_running_loop().create_future()
             self._param_waiters[name] = fut
@@ -347,8 +361,8 @@ class Link:
         raise TimeoutError(f"parameter {name}: no PARAM_VALUE from {self.target_sysid}/{self.target_compid} in {timeout_s} s")
 
     def link_quality(self) -> dict:
-        """Messages per second received, and the loss pymavlink counts from sequence gaps."""
+        """Messages per second received, and the loss counted from the vehicle's sequence gaps."""
         elapsed = max(1e-3, time.monotonic() - self.stats.rx_t0_s)
-        received = self.conn.mav_count
-        lost = self.conn.mav_loss
+        received = self.stats.vehicle_msgs  # the vehicle's frames only: a stranger's sequence is not our loss
+        lost = self.stats.vehicle_lost
         return {"rx_hz": self.stats.rx_msgs / elapsed, "loss_pct": 100.0 * lost / max(1, lost + received)}

@@ -6,7 +6,7 @@
 - *Which address* (camera datagrams): the sender is pinned (``vo.udp.sender`` HOST:PORT, default
   the first sender seen, `SenderPin`); a datagram from any other address is counted per address
   (bounded) and dropped before it is decoded, with a ``vo_foreign_sender`` event at most every
-  `FOREIGN_EVENT_INTERVAL_S`. (MAVLink VO: the link pins the vehicle's address, and ODOMETRY is
+  5 s (`companion.daemon.counters`). (MAVLink VO: the link pins the vehicle's address, and ODOMETRY is
   taken only from the configured sysid/compid.)
 - *When*: the sender's stamp is mapped onto the companion's CLOCK_MONOTONIC by its
   `companion.daemon.vo_clock.VoClock` (TIMESYNC answers from the VIO component feed it too); camera
@@ -28,6 +28,7 @@ from dataclasses import replace
 import numpy as np
 
 from companion.frames import euler_from_quat, wrap_pi
+from companion.daemon.counters import MAX_COUNTED_SENDERS, BoundedCounts, EventLimiter  # noqa: F401 (re-exported)
 from companion.daemon.vo_clock import OneWayLimits, VoClock
 from companion.daemon.vo_sources import VoPose, odometry_problem, pose_from_odometry, rotate_pose_yaw
 
@@ -38,39 +39,6 @@ def yaw_enu_of_q_ned_frd(q_ned_frd) -> float:
     if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 0.5:
         return math.nan
     return float(wrap_pi(math.pi / 2 - float(euler_from_quat(q / np.linalg.norm(q))[2])))
-
-
-#: Per-sender counters kept: the first senders are named, the rest are counted together (a flood
-#: of source ports must not grow the daemon's memory or its status reply).
-MAX_COUNTED_SENDERS = 16
-#: At most one ``vo_foreign_sender`` / ``vo_foreign`` event this often (the first at once).
-FOREIGN_EVENT_INTERVAL_S = 5.0
-
-
-class BoundedCounts(dict):
-    """``key -> count`` for at most `MAX_COUNTED_SENDERS` keys; later keys are added up under "other"."""
-
-    def add(self, key: str) -> int:
-        if key not in self and len(self) >= MAX_COUNTED_SENDERS:
-            key = "other"
-        self[key] = self.get(key, 0) + 1
-        return self[key]
-
-
-class EventLimiter:
-    """True at the first call and then at most once every ``interval_s`` (times in microseconds)."""
-
-    def __init__(self, interval_s: float = FOREIGN_EVENT_INTERVAL_S) -> None:
-        self.interval_us = int(interval_s * 1e6)
-        self._last_us: int | None = None
-        self.suppressed = 0  # calls since the last True
-
-    def due(self, now_us: int) -> bool:
-        if self._last_us is None or now_us - self._last_us >= self.interval_us:
-            self._last_us = now_us
-            return True
-        self.suppressed += 1
-        return False
 
 
 class SenderPin:
@@ -145,7 +113,7 @@ class VoIntake:
 
     def foreign_odometry(self, msg, now_us: int = 0) -> bool:
         """Count an ODOMETRY from someone else; True when an event is due: the first time one of the
-        first `MAX_COUNTED_SENDERS` senders is seen, else at most once every `FOREIGN_EVENT_INTERVAL_S`."""
+        first `MAX_COUNTED_SENDERS` senders is seen, else at most once every 5 s (`EventLimiter`)."""
         key = f"{msg.get_srcSystem()}/{msg.get_srcComponent()}"
         self.foreign_total += 1
         new_named = key not in self.foreign and len(self.foreign) < MAX_COUNTED_SENDERS

@@ -91,6 +91,8 @@ class Daemon(Inputs):
         self.vo_times: deque = deque(maxlen=400)
         self.vo_rejects = 0
         self.vo_stale_since_ns: int | None = None
+        self.deadline_history: deque = deque(maxlen=8192)  # (t_ns, loops, missed deadlines) per step
+        self.deadline_miss_pct = math.nan  # % of the deadlines missed over failsafe.deadline_window_s
         self.vo = VoIntake(cfg.vo, cfg.link.target_sysid)  # sender, clock mapping, yaw alignment
         self.vo_stale_samples = 0  # samples whose mapped capture time was older than vo_stale_s
         self.vo_future_samples = 0  # samples whose mapped capture time was ahead of the arrival (vo.gate.max_future_s)
@@ -230,6 +232,7 @@ class Daemon(Inputs):
                 self.heartbeat_ok = link_ok
                 self.event("vehicle_heartbeat_back" if link_ok else "vehicle_heartbeat_lost",
                            f"no HEARTBEAT for more than {self.cfg.failsafe.heartbeat_timeout_s:g} s" if not link_ok else "")
+        self.deadline_miss_pct = modes.deadline_miss_pct(self, t_start)  # every step: the deadline failsafe's window
         controlling = self.mode in CONTROLLING
         # the pilot flies in taken_over: PX4's own failsafes apply, the daemon only streams; but if the
         # pilot switches back to OFFBOARD, PX4 flies that stream, so the daemon's failsafes apply again
@@ -329,7 +332,9 @@ class Daemon(Inputs):
         self.link = Link(cfg.link.url, sysid=cfg.link.sysid, compid=cfg.link.compid,
                          target_sysid=cfg.link.target_sysid, target_compid=cfg.link.target_compid,
                          odometry_rate_hz=cfg.link.odometry_rate_hz, origin_lat_lon_alt=cfg.link.origin_lat_lon_alt,
-                         clock_ns=self.clock_ns)
+                         clock_ns=self.clock_ns, vehicle_address=cfg.link.vehicle_address, rx_budget=cfg.link.rx_budget,
+                         rx_budget_ms=cfg.link.rx_budget_ms)
+        self.link.on_event = self.event
         self.link.on_message.append(self.on_message)
         await self.link.start()
         self._closers.append(self.link.close)
@@ -339,7 +344,9 @@ class Daemon(Inputs):
             self._closers.append(src.close)
         elif cfg.vo.source == "mavlink" and cfg.vo.mavlink_url is not None:
             vio = Link(cfg.vo.mavlink_url, sysid=cfg.link.sysid, compid=cfg.link.compid, target_sysid=self.vo.sysid,
-                       target_compid=self.vo.compid, clock_ns=self.clock_ns)
+                       target_compid=self.vo.compid, clock_ns=self.clock_ns, rx_budget=cfg.link.rx_budget,
+                       rx_budget_ms=cfg.link.rx_budget_ms)  # pinned to the first address the VIO's ids speak from
+            vio.on_event = lambda kind, detail: self.event(f"vio_{kind}", detail)
             vio.on_message.append(self.on_message)
             await vio.start()
             self._closers.append(vio.close)

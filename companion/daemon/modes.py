@@ -62,6 +62,7 @@ class Failsafe(str, Enum):
     NONE = "none"
     VO_STALE = "vo_stale"
     GEOFENCE = "geofence"
+    DEADLINE = "deadline"
     NAN = "nan"
 
     __str__ = str.__str__
@@ -191,6 +192,44 @@ def _geofence(d: Daemon, est: EstimateState, now_ns: int) -> bool:
     return False
 
 
+def deadline_miss_pct(d: Daemon, now_ns: int) -> float:
+    """Sample the scheduler's counters (every step, `Daemon._step`) and return the share (%) of the
+    control deadlines of the last ``failsafe.deadline_window_s`` that were missed: of the loops run
+    and the deadlines skipped (``FixedRateScheduler``: a step that ends after the next deadline skips
+    the ones it overran). NaN until the window is covered (a start-up stall is not judged on a part
+    of it)."""
+    st = d.scheduler.stats
+    hist = d.deadline_history
+    hist.append((now_ns, st.loops, st.missed_deadlines))
+    window_ns = int(d.cfg.failsafe.deadline_window_s * 1e9)
+    while len(hist) > 2 and now_ns - hist[1][0] >= window_ns:  # keep one sample at or before the window start
+        hist.popleft()
+    t0, loops0, missed0 = hist[0]
+    if now_ns - t0 < window_ns:
+        return float("nan")
+    loops, missed = st.loops - loops0, st.missed_deadlines - missed0
+    return 100.0 * missed / max(1, loops + missed)
+
+
+def _deadline(d: Daemon, est: EstimateState, now_ns: int) -> bool:
+    fs = d.cfg.failsafe
+    pct = d.deadline_miss_pct  # sampled this step (`deadline_miss_pct`)
+    if pct > fs.deadline_miss_max_pct:  # (NaN: not yet judged)
+        if d.failsafe != Failsafe.DEADLINE:
+            d.failsafe = Failsafe.DEADLINE
+            st = d.scheduler.stats
+            d.event("failsafe_deadline", f"{pct:.0f} % of the control deadlines of the last {fs.deadline_window_s:g} s "
+                                         f"missed (> deadline_miss_max_pct {fs.deadline_miss_max_pct:g}); "
+                                         f"loops {st.loops}, overruns {st.overruns}, missed {st.missed_deadlines}")
+        if fs.deadline_action == "land":
+            d.command_land(f"control deadlines missed: {pct:.0f} % over {fs.deadline_window_s:g} s (CPU starvation)")
+            return True
+    elif d.failsafe == Failsafe.DEADLINE and pct <= fs.deadline_miss_max_pct:
+        d.failsafe = Failsafe.NONE
+        d.event("deadline_recovered", f"{pct:.0f} % of the deadlines missed over {fs.deadline_window_s:g} s")
+    return False
+
+
 @dataclass(frozen=True)
 class FailsafeRule:
     """One failsafe: what triggers it, which ``failsafe:`` key chooses its action, and its check
@@ -207,6 +246,8 @@ FAILSAFES = (
     FailsafeRule(Failsafe.VO_STALE, "VO older than vo_stale_s: the last estimate is held (levelled) for vo_grace_s",
                  "vo_action", _vo_stale),
     FailsafeRule(Failsafe.GEOFENCE, "the estimate outside geofence_min_m..geofence_max_m", "geofence_action", _geofence),
+    FailsafeRule(Failsafe.DEADLINE, "more than deadline_miss_max_pct of the control deadlines of the last "
+                 "deadline_window_s missed (CPU starvation: the loop cannot hold its rate)", "deadline_action", _deadline),
     FailsafeRule(Failsafe.NAN, "the controller's command not finite: nothing is sent", "nan_action", None),
 )
 

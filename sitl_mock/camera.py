@@ -94,6 +94,7 @@ class VioCamera:
         self._relocs = sorted(faults.relocalisations)
         self._next_periodic = cfg.reset_every_s if cfg.reset_every_s > 0 else math.inf
         self.cut_until_s = -math.inf
+        self.nan_until_s = -math.inf  # a faulty camera: NaN samples from its own port until then
         self.sent = 0
         self.dropped = 0
         self.clock = SenderClock(cfg.clock == "own", cfg.clock_offset_s, cfg.clock_drift_ppm, cfg.clock_jitter_us,
@@ -143,6 +144,8 @@ class VioCamera:
             q_v = quat_normalize(quat_mul(q_v, dq))
         v_v = r0 @ v_c + rng.normal(0.0, cfg.vel_noise_m_s, 3)
         quality = 50 if t_s - self._reset_t < 0.5 else 100
+        if t_s < self.nan_until_s:
+            p_v, q_v, v_v = np.full(3, np.nan), np.full(4, np.nan), np.full(3, np.nan)
         sample = vo.VoSample(seq=self._seq, capture_time_us=self.clock.now_us(mono_us), p_vio_m=p_v, q_vio_cam=q_v, v_vio_m_s=v_v,
                              omega_cam_rad_s=w_c, reset_counter=self.reset_counter & 0xFF, quality=quality,
                              pose_var_m2=max(cfg.pos_noise_m, 1e-4) ** 2)

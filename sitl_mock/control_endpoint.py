@@ -143,9 +143,14 @@ def control_request(v: Vehicle, req: dict) -> dict:
             return {"ok": False, "error": "camera disabled (camera.enabled: false)"}
         d = req.get("duration_s")
         v.camera.cut_until_s = math.inf if d is None else v.t_s + float(d)
+    elif cmd == "camera_nan":  # the camera itself sends NaN (its own port: the sender the daemon pinned)
+        if v.camera is None:
+            return {"ok": False, "error": "camera disabled (camera.enabled: false)"}
+        d = req.get("duration_s")
+        v.camera.nan_until_s = math.inf if d is None else v.t_s + float(d)
     elif cmd == "camera_restore":
         if v.camera is not None:
-            v.camera.cut_until_s = -math.inf
+            v.camera.cut_until_s = v.camera.nan_until_s = -math.inf
     elif cmd == "camera_reset":
         if v.camera is not None:
             st = v.plant.state

@@ -17,13 +17,11 @@ each flight ends landed and disarmed. What they show (issue 5, "Done when"):
 from __future__ import annotations
 
 import math
-import socket
 import time
 
 import numpy as np
 import pytest
 
-from companion import vo
 from companion.frames import euler_from_quat
 from companion.daemon.recorder import read_mcap
 from tests.daemon.harness import Daemon, Mock, Pilot, mission_to_plant, rmse, truth_window, wait_for
@@ -205,24 +203,15 @@ def test_vo_gap_held_then_vo_nan_lands(rig):
     time.sleep(2.0)
     st = d.status()
     assert st["mode"] == "engaged" and st["vo_ok"] and mock.status()["nav_state"] == "Offboard", st
-    # VO turns to NaN: the camera is cut and NaN samples take its place
-    assert mock.request({"cmd": "camera_cut"})["ok"]
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    nan = np.full(3, np.nan)
+    # VO turns to NaN: the camera itself sends NaN samples (from its own, pinned, port; a second
+    # local sender's datagrams would be dropped before they are decoded: tests/daemon/test_vo_edges.py)
+    assert mock.request({"cmd": "camera_nan"})["ok"]
     t_end = time.monotonic() + 5.0
-    seq = 0
     landed_cmd = False
-    try:
-        while time.monotonic() < t_end:
-            s = vo.VoSample(seq=seq, capture_time_us=time.monotonic_ns() // 1000, p_vio_m=nan, q_vio_cam=np.full(4, np.nan),
-                            v_vio_m_s=nan, omega_cam_rad_s=nan)
-            tx.sendto(vo.encode(s), ("127.0.0.1", mock.camera_port))
-            seq += 1
-            if not landed_cmd and mock.status()["nav_state"] in ("Land", "Descend"):
-                landed_cmd = True
-            time.sleep(0.005)
-    finally:
-        tx.close()
+    while time.monotonic() < t_end:
+        if not landed_cmd and mock.status()["nav_state"] in ("Land", "Descend"):
+            landed_cmd = True
+        time.sleep(0.005)
     assert landed_cmd or mock.status()["nav_state"] in ("Land", "Descend"), _diag(rig)()
     assert d.status()["mode"] == "landing"
     assert mock.request({"cmd": "camera_restore"})["ok"]

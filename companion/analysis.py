@@ -54,6 +54,7 @@ class Run:
     mode: tuple[str, ...]
     events: tuple[dict, ...]
     complete: bool
+    problems: tuple[str, ...] = ()  # what the reader found damaged, missing or cut (companion.daemon.mcap_read)
 
 
 def run_files(path: str | pathlib.Path) -> list[pathlib.Path]:
@@ -76,11 +77,13 @@ def load_run(paths: Iterable[str | pathlib.Path]) -> Run:
     t_ns: list[int] = []
     events: list[dict] = []
     complete = True
-    names = []
+    names: list[str] = []
+    problems: list[str] = []
     for path in paths:
         contents = read_mcap(path)
         names.append(str(path))
         complete &= contents.complete
+        problems.extend(str(p) for p in contents.problems)
         for log_ns, r in loop_records(contents):
             loops.append(r)
             t_ns.append(r.t_mono_ns or log_ns)
@@ -109,6 +112,7 @@ def load_run(paths: Iterable[str | pathlib.Path]) -> Run:
         mode=tuple(r.mode for r in loops),
         events=tuple(events),
         complete=complete,
+        problems=tuple(problems),
     )
 
 
@@ -146,6 +150,7 @@ def metrics(run: Run) -> dict:
     return {
         "files": list(run.paths),
         "complete": run.complete,
+        "problems": list(run.problems),
         "loops": int(run.seq.size),
         "duration_s": float(run.t_s[-1]),
         "seq_first": int(run.seq[0]),
@@ -188,6 +193,9 @@ def report(m: dict) -> str:
         f"failsafe events  {len(m['failsafe_events'])}"
         + "".join(f"\n  - {e.get('kind')}: {e.get('detail', '')}" for e in m["failsafe_events"]),
     ]
+    if m.get("problems"):
+        lines.append(f"file problems    {len(m['problems'])} (damaged, missing or cut: not in these numbers)"
+                     + "".join(f"\n  - {p}" for p in m["problems"]))
     return "\n".join(lines)
 
 

@@ -44,13 +44,21 @@ def replay(path: str) -> dict:
     by_seq = {int(m["seq"]): m["state"] for _, m in snaps}
     first = min(by_seq)
     cascade = daemon_cascade(controller, float(fs["thrust_max_norm"]), float(fs["tilt_max_deg"]))
-    n = 0
+    n = unreplayed = 0
     worst = {"u_p": 0.0, "thrust_norm": 0.0, "q_d_ned_frd": 0.0}
+    prev, synced = None, True
     for _, r in loop_records(c):
+        if prev is not None and r.seq != prev + 1:
+            synced = False  # the state after a gap is unknown until the next snapshot
+        prev = r.seq
         if r.seq - 1 in by_seq:
             cascade.restore(NeuralFxSMCState.from_dict(by_seq[r.seq - 1]))
+            synced = True
         k = r.control
         if r.seq <= first or k is None:
+            continue
+        if not synced:
+            unreplayed += 1
             continue
         est = EstimateState(True, 0.0, r.p_enu_m, r.v_enu_m_s, np.array([1.0, 0, 0, 0]), r.yaw_enu_rad, np.zeros(3),
                             0.0 if math.isnan(r.yaw_vo_from_mission_rad) else r.yaw_vo_from_mission_rad, 0)
@@ -64,4 +72,4 @@ def replay(path: str) -> dict:
         worst["thrust_norm"] = max(worst["thrust_norm"], abs(cmd.thrust_norm - k.thrust_norm))
         worst["q_d_ned_frd"] = max(worst["q_d_ned_frd"], float(np.max(np.abs(cmd.q_d_ned_frd - k.q_d_ned_frd))))
     return {"file": str(path), "from_seq": first, "snapshots": len(by_seq), "steps": n, "max_abs_diff": worst,
-            "complete_file": c.complete}
+            "complete_file": c.complete, "unreplayed_after_gap": unreplayed, "problems": [str(p) for p in c.problems]}

@@ -39,4 +39,8 @@ def main(args) -> int:
         d = r["max_abs_diff"]
         print(f"{r['file']}: {r['steps']} steps replayed from after loop {r['from_seq']}: max |diff| u_p {d['u_p']:.3g}, "
               f"thrust {d['thrust_norm']:.3g}, q_d {d['q_d_ned_frd']:.3g} -> {'EXACT' if ok else 'MISMATCH'}")
+        if r["unreplayed_after_gap"]:
+            print(f"{r['unreplayed_after_gap']} steps after a gap in the loop sequence not replayed (no snapshot)")
+        for problem in r["problems"]:
+            print(f"file problem: {problem}", file=sys.stderr)
     return 0 if ok else 1

@@ -12,7 +12,8 @@ closes the chunk in progress and writes it to the OS) every ``flush_interval_s``
 0.25 s). The page cache survives the death of the process, so after a SIGKILL the file holds
 every message up to the last flush: at most ``flush_interval_s`` plus the queue's latency of
 loops are lost (measured by ``tests/daemon/test_recorder.py::test_sigkill_loses_under_one_second``).
-Such a file has no footer; `read_mcap` reads it sequentially and stops at the truncation.
+Such a file has no footer; `read_mcap` reads it sequentially and stops at the truncation
+(companion.daemon.mcap_read: CRCs checked, decompression bounded, damage reported).
 
 Files rotate when they exceed ``rotate_bytes``. Each file starts with the configuration as MCAP
 metadata; when a file is full the controller snapshot (W_hat, eps_hat) is requested from the
@@ -29,12 +30,12 @@ import queue
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
-from mcap.records import Channel, Chunk, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from companion.daemon.mcap_read import MAX_CHUNK_BYTES, METADATA_CRC_KEY, McapContents, metadata_crc
+from companion.daemon.mcap_read import read_mcap as _read_mcap
 from companion.daemon.records import EventRecord, LoopRecord, SnapshotRecord, schema
 
 _NUM = {"type": "number"}
@@ -148,6 +149,8 @@ class Recorder:
         self.directory = pathlib.Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.metadata = {k: json.dumps(to_jsonable(v)) for k, v in (metadata or {}).items()}
+        if self.metadata:  # metadata is outside the chunks: its own CRC protects it in a crash-cut file
+            self.metadata[METADATA_CRC_KEY] = metadata_crc("config", self.metadata)
         self.prefix = prefix
         self.rotate_bytes = rotate_bytes
         self.flush_interval_s = flush_interval_s
@@ -224,7 +227,7 @@ class Recorder:
         path = self.directory / f"{self.prefix}-{self._stamp}-{self._index:03d}.mcap"
         self._index += 1
         self._stream = open(path, "wb")
-        w = Writer(self._stream, chunk_size=self.chunk_bytes, compression=self.compression)
+        w = Writer(self._stream, chunk_size=self.chunk_bytes, compression=self.compression, enable_data_crcs=True)
         w.start(profile="", library="companion-recorder")
         self._channels = {}
         for topic, (name, schema) in TOPICS.items():
@@ -286,60 +289,13 @@ class Recorder:
 
 
 # --------------------------------------------------------------------- reading back
-@dataclass(frozen=True)
-class McapContents:
-    """What `read_mcap` found: messages per topic (log_time_ns, decoded JSON), metadata, completeness."""
-
-    messages: dict[str, list[tuple[int, Any]]]
-    metadata: dict[str, dict[str, str]]
-    complete: bool
-
-
-def iter_records(path: str | pathlib.Path) -> Iterator[Any]:
-    """Yield MCAP records of a file read sequentially; tolerates a file cut short by a crash."""
-    with open(path, "rb") as f:
-        reader = StreamReader(f, skip_magic=False, emit_chunks=True)
-        try:
-            for rec in reader.records:
-                yield rec
-        except Exception:  # the truncated tail of a file cut short by a crash
-            return
-
-
-def read_mcap(path: str | pathlib.Path) -> McapContents:
-    """Read every message of one file with the mcap stream reader, complete or truncated.
+def read_mcap(path: str | pathlib.Path, *, strict: bool = False, max_chunk_bytes: int = MAX_CHUNK_BYTES) -> McapContents:
+    """Every message of one file, complete or cut short by a crash, checked (CRCs, bounded
+    decompression; companion.daemon.mcap_read): ``problems`` names anything damaged or skipped.
 
     ``complete`` is True when the file ends with its footer (closed cleanly).
     """
-    from mcap.records import Footer
-
-    channels: dict[int, str] = {}
-    messages: dict[str, list[tuple[int, Any]]] = {t: [] for t in TOPICS}
-    metadata: dict[str, dict[str, str]] = {}
-    complete = False
-
-    def handle(rec) -> None:
-        nonlocal complete
-        if isinstance(rec, Channel):
-            channels[rec.id] = rec.topic
-        elif isinstance(rec, Message):
-            topic = channels.get(rec.channel_id, f"#{rec.channel_id}")
-            messages.setdefault(topic, []).append((rec.log_time, json.loads(rec.data)))
-        elif isinstance(rec, Metadata):
-            metadata[rec.name] = dict(rec.metadata)
-        elif isinstance(rec, Footer):
-            complete = True
-
-    for rec in iter_records(path):
-        if isinstance(rec, Chunk):
-            try:
-                for inner in breakup_chunk(rec):
-                    handle(inner)
-            except Exception:
-                break
-        elif not isinstance(rec, Schema):
-            handle(rec)
-    return McapContents(messages=messages, metadata=metadata, complete=complete)
+    return _read_mcap(path, TOPICS, strict=strict, max_chunk_bytes=max_chunk_bytes)
 
 
 def loop_records(contents: McapContents) -> list[tuple[int, LoopRecord]]:

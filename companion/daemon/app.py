@@ -74,7 +74,8 @@ class Daemon(Inputs):
         self.mount = CameraMount.from_rpy_deg(cfg.vo.mount_rpy_deg, cfg.vo.mount_t_m)
         self.recorder = Recorder(cfg.recorder_dir, cfg.as_metadata(), prefix="companion",
                                  rotate_bytes=cfg.recorder_rotate_bytes, flush_interval_s=cfg.recorder_flush_interval_s,
-                                 queue_size=cfg.recorder_queue, clock_ns=clock_ns)
+                                 queue_size=cfg.recorder_queue, max_total_bytes=cfg.recorder_max_total_bytes,
+                                 rejections_per_s=cfg.recorder_rejections_per_s, clock_ns=clock_ns)
         self.link: Link | None = None
         self.scheduler = FixedRateScheduler(cfg.rate_hz, self._guarded_step, clock_ns, spin_s=cfg.spin_s)
         self.step_errors = 0

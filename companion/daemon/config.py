@@ -117,6 +117,8 @@ MARGIN_CONDITIONS = {"inner_lag_s": Num(0.0, 2.0), "vo_latency_s": Num(0.0, 1.0)
 MODE_KIND = Choice(("normal", "shadow"))
 ROTATE_MB = Num(0.0625, 65536, unit="MiB")
 ROTATE_MB_DEFAULT = 256
+MAX_TOTAL_MB = Num(1, 2**24, unit="MiB", doc="the recorder's files in recorder.dir, oldest deleted beyond it")
+MAX_TOTAL_MB_DEFAULT = 2048
 
 
 @dataclass(frozen=True)
@@ -138,6 +140,9 @@ class DaemonConfig:
     recorder_rotate_bytes: int = ROTATE_MB_DEFAULT * 2**20  # recorder.rotate_mb
     recorder_flush_interval_s: float = setting(Num(0.01, 1.0), 0.25, key="recorder.flush_interval_s")
     recorder_queue: int = setting(Num(16, 10**6, integer=True), 4096, key="recorder.queue")
+    recorder_max_total_bytes: int = MAX_TOTAL_MB_DEFAULT * 2**20  # recorder.max_total_mb
+    #: /vo records of rejected samples written at most this often (the rest counted: records_suppressed)
+    recorder_rejections_per_s: float = setting(Num(1, 10000, unit="1/s"), 50.0, key="recorder.rejections_per_s")
     socket_unix: str | None = setting(Text(nullable=True), None, key="socket.unix")
     socket_tcp_port: int | None = setting(PORT, None, key="socket.tcp_port")
     checkpoint_path: str | None = setting(Text(nullable=True), None, key="checkpoint.path")
@@ -235,10 +240,15 @@ def parse_daemon_config(raw: Any, path: pathlib.Path) -> DaemonConfig:
         _preflight(r.sub("preflight"))
     rec = r.sub("recorder")
     rotate = rec.get("rotate_mb", ROTATE_MB, ROTATE_MB_DEFAULT)
+    max_total = rec.get("max_total_mb", MAX_TOTAL_MB, MAX_TOTAL_MB_DEFAULT)
+    if max_total < 2 * rotate:
+        raise rec.fail("max_total_mb", max_total, f"allowed >= 2 x recorder.rotate_mb = {2 * rotate:g} "
+                       f"(a file can grow to twice rotate_mb before it rotates)")
     shadow = r.sub("mode").get("kind", MODE_KIND, "normal") == "shadow"
     values = r.fields(DaemonConfig, source=source, controller_path=str(ctrl_path), controller=controller, link=link,
                       vo=vo, failsafe=failsafe, preflight=preflight, shadow=shadow,
-                      recorder_rotate_bytes=int(rotate * 2**20), margins=None)
+                      recorder_rotate_bytes=int(rotate * 2**20), recorder_max_total_bytes=int(max_total * 2**20),
+                      margins=None)
     values["margins"] = _margins(r.sub("margins"), values["rate_hz"])
     if values["socket_unix"] is None and values["socket_tcp_port"] is None:
         sock = r.sub("socket")

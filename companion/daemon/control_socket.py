@@ -184,6 +184,7 @@ class ControlSocket:
             "odometry_sent": d.link.stats.odometry_sent if d.link else 0,
             "link_errors": d.link.stats.handler_errors if d.link else 0,
             "recording": d.recorder.current_path,
+            "recorder": d.recorder.status(),  # drops, lost, suppressed, errors, failing, deleted (issue 12)
         }
 
     async def handle(self, req: dict) -> dict:

@@ -373,3 +373,31 @@ def _metadata(st: _State, c: Cursor, offset: int) -> None:
                    "this metadata record skipped")
         return
     st.metadata[name] = entries
+
+
+def count_messages_after(path: str | pathlib.Path, offset: int) -> int:
+    """The messages `read_mcap` finds in the complete records from ``offset`` on (the recorder
+    counts what a failed write left readable, from its last good flush)."""
+    st = _State(str(path), (), MAX_CHUNK_BYTES)
+    with open(path, "rb") as f:
+        size = f.seek(0, 2)
+        if size <= offset:
+            return 0
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            st.inflate_budget = MAX_INFLATE_RATIO * size + MAX_CHUNK_BYTES
+            pos, n = offset, 0
+            while pos + 9 <= size:
+                op, length = mm[pos], struct.unpack_from("<Q", mm, pos + 1)[0]
+                end = pos + 9 + length
+                if end > size:
+                    break
+                if op == OP_CHUNK:
+                    try:
+                        n += sum(1 for iop, _ in _parse_chunk(st, mm[pos + 9:end], pos) if iop == OP_MESSAGE)
+                    except BadRecord:
+                        pass
+                elif op == OP_MESSAGE:
+                    n += 1
+                pos = end
+    return n
+

@@ -19,101 +19,60 @@ Files rotate when they exceed ``rotate_bytes``. Each file starts with the config
 metadata; when a file is full the controller snapshot (W_hat, eps_hat) is requested from the
 producer (`Recorder.snapshot_requested`) and the next file begins with it, so a replay can start
 from any file (a producer that never answers still gets files bounded at 2 x ``rotate_bytes``).
+
+Bounded and recoverable (issue 12; companion.daemon.recorder_limits): the directory's total is
+capped (``max_total_bytes``: the oldest files deleted, a ``log_deleted`` event each); a failed
+write, flush or open (disk full, directory removed, the file deleted under it) abandons the file
+and a new one is tried every ``retry_s`` until it works (``recording_resumed``, with the records
+lost); every record not written is counted (``RecorderStats``); rejection records are rate-limited
+with their count recorded (``records_suppressed``); error texts are kept bounded (`MAX_ERRORS`).
 """
 
 from __future__ import annotations
 
 import json
-import math
+import os
 import pathlib
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from mcap.writer import CompressionType, Writer
 
-from companion.daemon.mcap_read import MAX_CHUNK_BYTES, METADATA_CRC_KEY, McapContents, metadata_crc
+from companion.daemon.mcap_read import (MAX_CHUNK_BYTES, METADATA_CRC_KEY, McapContents, count_messages_after,
+                                        metadata_crc)
 from companion.daemon.mcap_read import read_mcap as _read_mcap
-from companion.daemon.records import EventRecord, LoopRecord, SnapshotRecord, schema
+from companion.daemon.recorder_limits import LogDirectory, RejectionLimiter
+from companion.daemon.records import LoopRecord
+from companion.daemon.recorder_topics import TOPICS, encode_json, to_jsonable  # noqa: F401 (re-exported)
 
-_NUM = {"type": "number"}
-_VEC3 = {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3}
-_QUAT = {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4}
-
-#: topic -> (schema name, jsonschema). Foxglove opens ``jsonschema`` JSON channels directly. The
-#: /loop, /events and /controller/snapshot schemas are generated from their record types
-#: (companion.daemon.records).
-TOPICS: dict[str, tuple[str, dict]] = {
-    "/loop": ("companion.LoopRecord", schema(LoopRecord, "One control loop. ENU/FLU unless a name says ned; "
-                                                         "thrust_norm is 0..1.")),
-    "/vo": (
-        "companion.VoSample",
-        {
-            "type": "object",
-            "description": "A VO sample after conversion to the vehicle frame (ENU/FLU), with its raw fields.",
-            "properties": {
-                "seq": {"type": "integer"},
-                "capture_time_us": {"type": "integer"},
-                "source": {"type": "string"},
-                "reset_counter": {"type": "integer"},
-                "quality": {"type": "integer"},
-                "p_enu_m": _VEC3,
-                "q_enu_flu": _QUAT,
-                "v_enu_m_s": _VEC3,
-                "accepted": {"type": "boolean"},
-                "reason": {"type": "string"},
-                "stamp_us": {"type": "integer", "description": "the sender's own stamp, before mapping"},
-                "frame": {"type": "string"},
-                "clock": {"type": "object", "description": "the source's clock mapping (companion.daemon.vo_clock)"},
-            },
-        },
-    ),
-    "/telemetry": ("companion.Telemetry", {"type": "object", "description": "Vehicle telemetry (MAVLink fields as received)."}),
-    "/events": ("companion.Event", schema(EventRecord)),
-    "/controller/snapshot": ("companion.ControllerSnapshot", schema(SnapshotRecord)),
-}
-
-
-def to_jsonable(obj: Any) -> Any:
-    """numpy arrays and scalars -> lists and floats; non-finite floats -> None (JSON has no NaN)."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if hasattr(obj, "tolist"):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    return obj
-
-
-def _np_default(o: Any) -> Any:
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
-def encode_json(obj: Any) -> bytes:
-    """Compact JSON of a dict or a record (``to_dict``, companion.daemon.records); numpy arrays as
-    lists; NaN/inf as null (the slow path only when there are any)."""
-    if hasattr(obj, "to_dict"):
-        obj = obj.to_dict()
-    text = json.dumps(obj, separators=(",", ":"), default=_np_default)
-    if "NaN" in text or "Infinity" in text:
-        text = json.dumps(to_jsonable(obj), separators=(",", ":"))
-    return text.encode()
+#: error texts kept (the newest); every error is counted in ``RecorderStats.error_count``
+MAX_ERRORS = 16
 
 
 @dataclass
 class RecorderStats:
-    """Counters read by the daemon's status and the tests."""
+    """Counters read by the daemon's status and the tests. ``drops`` counts every record offered
+    and not in a file: a full queue (``queue_full``) or lost to a failed file (``lost``: the
+    unflushed chunk of a file whose write failed, the whole of a file deleted under the recorder,
+    everything offered while no file could be opened). Rejection records over the rate limit are
+    ``suppressed`` (per topic), not dropped: their count is recorded (``records_suppressed`` events)."""
 
     written: int = 0
     drops: int = 0
-    files: list[str] = field(default_factory=list)
-    errors: list[str] = field(default_factory=list)
+    queue_full: int = 0
+    lost: int = 0
+    files: deque = field(default_factory=lambda: deque(maxlen=64))
+    errors: deque = field(default_factory=lambda: deque(maxlen=MAX_ERRORS))
+    error_count: int = 0
+    flushes: int = 0
+    failing_since_s: float | None = None  # monotonic time of the failure while no file is open
+    resumed: int = 0
+    deleted_files: int = 0
+    deleted_bytes: int = 0
 
 
 class Recorder:
@@ -124,9 +83,18 @@ class Recorder:
     directory: where files go, ``{prefix}-{UTC time}-{index:03d}.mcap``.
     metadata: the configuration, written as MCAP metadata ``config`` (values JSON-encoded) in each file.
     rotate_bytes: start a new file once the current one exceeds this size.
+    max_total_bytes: the ``{prefix}-*.mcap`` files of ``directory`` (earlier runs included) are kept
+        under this total: the oldest (modification time) are deleted, never the current one, each
+        deletion a ``log_deleted`` event. At least 2 x ``rotate_bytes`` (a file can reach that);
+        default 2 GiB (the daemon's ``recorder.max_total_mb``).
     flush_interval_s: the longest time between two ``Writer.flush()`` calls (bounds SIGKILL loss).
     queue_size: bounded queue length; when full, `offer` drops and counts.
-    clock_ns: injected clock for log times when the producer gives none (default ``time.monotonic_ns``).
+    rejections_per_s: ``/vo`` records of rejected samples written at most this often (a burst of
+        one second's worth); the others are counted and summarised (``records_suppressed``).
+    retry_s: after a failed write or open (disk full, directory gone), a new file is tried this often;
+        the directory is not re-created (a removed mount point must not fill the root filesystem).
+    clock_ns: injected clock for log times when the producer gives none, and for the rate limit
+        (default ``time.monotonic_ns``).
     """
 
     def __init__(
@@ -136,16 +104,22 @@ class Recorder:
         *,
         prefix: str = "companion",
         rotate_bytes: int = 256 * 1024 * 1024,
+        max_total_bytes: int | None = None,
         flush_interval_s: float = 0.25,
         chunk_bytes: int = 64 * 1024,
         queue_size: int = 4096,
         compression: str = "zstd",
+        rejections_per_s: float = 50.0,
+        retry_s: float = 1.0,
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         if rotate_bytes < 64 * 1024:
             raise ValueError(f"recorder.rotate_bytes: {rotate_bytes} is below the minimum 65536")
         if not 0.01 <= flush_interval_s <= 1.0:
             raise ValueError(f"recorder.flush_interval_s: {flush_interval_s} outside [0.01, 1.0] s")
+        max_total_bytes = max(2 << 30, 2 * rotate_bytes) if max_total_bytes is None else int(max_total_bytes)
+        if max_total_bytes < 2 * rotate_bytes:
+            raise ValueError(f"recorder.max_total_bytes: {max_total_bytes} is below 2 x rotate_bytes = {2 * rotate_bytes}")
         self.directory = pathlib.Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.metadata = {k: json.dumps(to_jsonable(v)) for k, v in (metadata or {}).items()}
@@ -153,9 +127,12 @@ class Recorder:
             self.metadata[METADATA_CRC_KEY] = metadata_crc("config", self.metadata)
         self.prefix = prefix
         self.rotate_bytes = rotate_bytes
+        self.max_total_bytes = max_total_bytes
         self.flush_interval_s = flush_interval_s
         self.chunk_bytes = chunk_bytes
         self.compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+        self.rejections_per_s = float(rejections_per_s)
+        self.retry_s = float(retry_s)
         self.clock_ns = clock_ns
         self.stats = RecorderStats()
         #: Set when a new file begins; the producer answers with `offer_snapshot`.
@@ -167,24 +144,40 @@ class Recorder:
         self._writer: Writer | None = None
         self._stream = None
         self._channels: dict[str, int] = {}
+        self._seqs: dict[str, int] = {}
         self._rotate_pending = False  # the current file is full: the next one starts with the next snapshot
+        self._in_file = self._unflushed = 0  # records in the current file, and since its last flush
+        self._logs = LogDirectory(self.directory, prefix, max_total_bytes)
+        self._limiter = RejectionLimiter(rejections_per_s, clock_ns)
+        self._lost_at_failure, self._first_error, self._flushed_offset = 0, "", 0
+        self._progress = threading.Condition()  # notified after every turn of the writer thread
 
     # ----------------------------------------------------------------- producer side
     @property
     def drops(self) -> int:
         return self.stats.drops
 
+    @property
+    def failing(self) -> bool:
+        """No file is open: a write or open failed and the retry has not succeeded yet."""
+        return self.stats.failing_since_s is not None
+
     def offer(self, topic: str, obj: Any, log_time_ns: int | None = None) -> bool:
         """Queue one message (a dict, or a record: encoded on the writer thread); never blocks.
-        Returns False (and counts a drop) when the queue is full."""
+        Returns False (and counts a drop) when the queue is full, or when ``obj`` is a rejection
+        record over ``rejections_per_s`` (counted as suppressed)."""
         if topic not in TOPICS:
             raise KeyError(f"recorder: unknown topic {topic!r}; known: {sorted(TOPICS)}")
         t = self.clock_ns() if log_time_ns is None else int(log_time_ns)
+        if topic == "/vo" and isinstance(obj, dict) and obj.get("accepted") is False \
+                and not self._limiter.allow(topic):
+            return False
         try:
             self._queue.put_nowait((topic, t, obj))
             return True
         except queue.Full:
             self.stats.drops += 1
+            self.stats.queue_full += 1
             return False
 
     def offer_snapshot(self, seq: int, state: dict, log_time_ns: int | None = None) -> None:
@@ -196,6 +189,24 @@ class Recorder:
     def event(self, kind: str, detail: str = "", **extra: Any) -> None:
         self.offer("/events", {"kind": kind, "detail": detail, **extra})
 
+    def status(self) -> dict[str, Any]:
+        """The recorder's counters for the daemon's ``status``."""
+        st = self.stats
+        return {"file": self.current_path, "written": st.written, "drops": st.drops, "queue_full": st.queue_full,
+                "lost": st.lost, "suppressed": self.suppressed, "errors": st.error_count,
+                "last_error": st.errors[-1] if st.errors else None, "failing": self.failing, "resumed": st.resumed,
+                "deleted_files": st.deleted_files, "deleted_bytes": st.deleted_bytes}
+
+    @property
+    def suppressed(self) -> dict[str, int]:
+        """Rejection records not written (over ``rejections_per_s``), per topic, in all."""
+        return dict(self._limiter.suppressed)
+
+    def wait_for(self, predicate: Callable[["Recorder"], bool], timeout_s: float | None = None) -> bool:
+        """Block until ``predicate(self)`` holds after a turn of the writer thread (tests, tools)."""
+        with self._progress:
+            return self._progress.wait_for(lambda: predicate(self), timeout_s)
+
     # ----------------------------------------------------------------- lifecycle
     def __enter__(self) -> "Recorder":
         self.start()
@@ -205,7 +216,11 @@ class Recorder:
         self.close()
 
     def start(self) -> None:
-        self._open_next()
+        self._logs.scan()
+        try:
+            self._open_next()
+        except OSError as exc:  # no file at start (disk full, read-only): retried by the writer thread
+            self._fail(exc)
         self.snapshot_requested.set()
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._thread.start()
@@ -220,23 +235,36 @@ class Recorder:
 
     @property
     def current_path(self) -> str | None:
+        """The file being written, or the last one (closed, or abandoned while `failing`)."""
         return self.stats.files[-1] if self.stats.files else None
 
     # ----------------------------------------------------------------- writer thread
     def _open_next(self) -> None:
+        if not self.directory.is_dir():
+            raise FileNotFoundError(f"{self.directory}: the log directory is missing (not re-created)")
         path = self.directory / f"{self.prefix}-{self._stamp}-{self._index:03d}.mcap"
         self._index += 1
-        self._stream = open(path, "wb")
-        w = Writer(self._stream, chunk_size=self.chunk_bytes, compression=self.compression, enable_data_crcs=True)
-        w.start(profile="", library="companion-recorder")
-        self._channels = {}
-        for topic, (name, schema) in TOPICS.items():
-            sid = w.register_schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode())
-            self._channels[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-        if self.metadata:
-            w.add_metadata("config", self.metadata)
-        w.flush()
-        self._writer = w
+        stream = open(path, "wb")
+        try:
+            w = Writer(stream, chunk_size=self.chunk_bytes, compression=self.compression, enable_data_crcs=True)
+            w.start(profile="", library="companion-recorder")
+            self._channels = {}
+            for topic, (name, schema_) in TOPICS.items():
+                sid = w.register_schema(name=name, encoding="jsonschema", data=json.dumps(schema_).encode())
+                self._channels[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            if self.metadata:
+                w.add_metadata("config", self.metadata)
+            w.flush()
+        except BaseException:
+            stream.close()
+            try:
+                path.unlink()  # no empty file per failed attempt
+            except OSError:
+                pass
+            raise
+        self._stream, self._writer = stream, w
+        self._in_file = self._unflushed = 0
+        self._flushed_offset = stream.tell()
         self.stats.files.append(str(path))
 
     def _rotate(self) -> None:
@@ -249,10 +277,90 @@ class Recorder:
             self._writer.finish()
             self._stream.close()
             self._writer = None
+            self._logs.add(pathlib.Path(self.stats.files[-1]))
+
+    def _add(self, topic: str, t_ns: int, data: bytes) -> None:
+        n = self._seqs.get(topic, 0)
+        self._seqs[topic] = n + 1
+        self.stats.written += 1  # counted first: if the write fails, it is among the unflushed, lost
+        self._in_file += 1
+        self._unflushed += 1
+        self._writer.add_message(self._channels[topic], log_time=t_ns, publish_time=t_ns, data=data, sequence=n)
+
+    def _write_event(self, t_ns: int, kind: str, detail: str, **extra: Any) -> None:
+        self._add("/events", t_ns, encode_json({"kind": kind, "detail": detail, **extra}))
+
+    def _fail(self, exc: BaseException) -> None:
+        """A write, flush or open failed: the file is abandoned (what it had not flushed is lost)."""
+        st = self.stats
+        text = f"{type(exc).__name__}: {exc}"
+        st.error_count += 1
+        if not st.errors or st.errors[-1] != text:
+            st.errors.append(text)
+        if st.failing_since_s is None:
+            st.failing_since_s = time.monotonic()
+            self._lost_at_failure = st.lost
+            self._first_error = text
+        if self._writer is not None:
+            gone = self._file_gone()
+            try:
+                self._stream.close()
+            except OSError:
+                pass
+            self._writer = None
+            lost = self._in_file if gone else self._unflushed - self._readable_tail()
+            st.lost += lost
+            st.drops += lost
+            st.written -= lost  # written counts what is in files
+
+    def _readable_tail(self) -> int:
+        """Records of the abandoned file a reader still finds after its last good flush."""
+        try:
+            return count_messages_after(self.stats.files[-1], self._flushed_offset)
+        except (OSError, ValueError):
+            return 0
+
+    def _file_gone(self) -> bool:
+        try:
+            return os.fstat(self._stream.fileno()).st_nlink == 0
+        except (OSError, ValueError):
+            return True
+
+    def _resume(self, now: float) -> None:
+        """No file is open: try a new one; the first record says how long and how much was lost."""
+        self._open_next()
+        st = self.stats
+        lost = st.lost - self._lost_at_failure
+        self._write_event(self.clock_ns(), "recording_resumed",
+                          f"after {now - st.failing_since_s:.1f} s without a file: {lost} records lost, "
+                          f"{st.error_count} errors in all (first: {self._first_error}; last: {st.errors[-1]})",
+                          lost=lost)
+        st.failing_since_s = None
+        st.resumed += 1
+        self._rotate_pending = False
+        self.snapshot_requested.set()  # this file must replay alone
+
+    def _enforce_cap(self) -> None:
+        """The directory's total under ``max_total_bytes``: the oldest files deleted, each an event."""
+        for old, size, err in self._logs.trim(pathlib.Path(self.stats.files[-1]), self._stream.tell()):
+            if err is not None:
+                self._write_event(self.clock_ns(), "log_delete_failed", f"{old.name}: {err}")
+                continue
+            self.stats.deleted_files += 1
+            self.stats.deleted_bytes += size
+            self._write_event(self.clock_ns(), "log_deleted", f"{old.name} ({size} bytes): the logs exceeded "
+                              f"recorder.max_total_mb ({self.max_total_bytes / 2**20:g} MiB)", file=old.name, bytes=size)
+
+    def _summarise_suppressed(self) -> None:
+        total = self._limiter.suppressed
+        for topic, n in self._limiter.take_pending().items():
+            self._write_event(self.clock_ns(), "records_suppressed",
+                              f"{topic}: {n} rejection records not written (over recorder.rejections_per_s "
+                              f"{self._limiter.rate_per_s:g}); {total.get(topic, 0)} in all",
+                              topic=topic, count=n, total=total.get(topic, 0))
 
     def _run(self) -> None:
-        last_flush = time.monotonic()
-        seqs: dict[str, int] = {}
+        last_flush = next_retry = time.monotonic()
         while True:
             try:
                 item = self._queue.get(timeout=self.flush_interval_s / 2)
@@ -260,20 +368,29 @@ class Recorder:
                 item = ()
             if item is None:
                 break
+            now = time.monotonic()
             try:
-                if item:
+                if self._writer is None and now >= next_retry:
+                    next_retry = now + self.retry_s
+                    self._resume(now)
+                if item and self._writer is None:
+                    self.stats.lost += 1  # no file: counted, not silently gone
+                    self.stats.drops += 1
+                elif item:
                     topic, t_ns, obj = item
                     if topic == "/controller/snapshot" and self._rotate_pending:
                         self._rotate()  # a new file begins with its snapshot: it replays alone
-                    data = encode_json(obj)
-                    n = seqs.get(topic, 0)
-                    seqs[topic] = n + 1
-                    self._writer.add_message(self._channels[topic], log_time=t_ns, publish_time=t_ns, data=data, sequence=n)
-                    self.stats.written += 1
-                now = time.monotonic()
-                if now - last_flush >= self.flush_interval_s:
+                    self._add(topic, t_ns, encode_json(obj))
+                if self._writer is not None and now - last_flush >= self.flush_interval_s:
+                    self._summarise_suppressed()
                     self._writer.flush()
                     last_flush = now
+                    if self._file_gone():
+                        raise FileNotFoundError(f"{self.stats.files[-1]}: deleted while being written")
+                    self._unflushed = 0
+                    self._flushed_offset = self._stream.tell()
+                    self.stats.flushes += 1
+                    self._enforce_cap()
                     size = self._stream.tell()
                     if size >= self.rotate_bytes and not self._rotate_pending:
                         # full: ask the producer for a snapshot and start the next file with it
@@ -283,9 +400,18 @@ class Recorder:
                         self._rotate()  # the producer did not answer: keep files bounded anyway
                         self.snapshot_requested.set()
             except Exception as exc:  # a disk error must never reach the control loop
-                self.stats.errors.append(f"{type(exc).__name__}: {exc}")
-                self.stats.drops += 1
-        self._finish_current()
+                self._fail(exc)
+                next_retry = now + self.retry_s
+            with self._progress:
+                self._progress.notify_all()
+        try:
+            if self._writer is not None:
+                self._summarise_suppressed()
+            self._finish_current()
+        except Exception as exc:  # noqa: BLE001 - the disk failed at the end: counted like any other time
+            self._fail(exc)
+        with self._progress:
+            self._progress.notify_all()
 
 
 # --------------------------------------------------------------------- reading back

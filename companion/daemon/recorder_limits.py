@@ -1,0 +1,101 @@
+"""What keeps the recorder's resources bounded (companion.daemon.recorder): the total size of its
+log directory, and the rate of rejection records a flood of bad input would write.
+
+`LogDirectory` knows this recorder's files (``{prefix}-*.mcap`` of its directory, earlier runs
+included) and deletes the oldest (modification time, then name) until the total is under the
+cap, never the file being written; files of other prefixes or extensions are never touched. (A
+companion computer without a real-time clock that boots in 1970 stamps new files older than the
+previous run's: its newest files would go first; set the clock, or give each boot its own
+``recorder.dir``.)
+
+`RejectionLimiter` is a token bucket per topic on the producer's clock: ``rate_per_s`` records a
+second, a burst of one second's worth; what it refuses is counted, in all (``suppressed``) and
+since the writer last summarised it (`take_pending`, guarded by a lock: the writer thread reads it).
+"""
+
+from __future__ import annotations
+
+import pathlib
+import threading
+from typing import Callable
+
+
+class LogDirectory:
+    """This recorder's closed files and their sizes; `trim` enforces ``max_total_bytes``."""
+
+    def __init__(self, directory: pathlib.Path, prefix: str, max_total_bytes: int) -> None:
+        self.directory, self.prefix, self.max_total_bytes = directory, prefix, max_total_bytes
+        self.closed: dict[pathlib.Path, int] = {}
+
+    def scan(self) -> None:
+        for p in self.directory.glob(f"{self.prefix}-*.mcap"):
+            self.add(p)
+
+    def add(self, path: pathlib.Path) -> None:
+        try:
+            self.closed[path] = path.stat().st_size
+        except OSError:
+            self.closed.pop(path, None)
+
+    def trim(self, current: pathlib.Path, current_bytes: int) -> list[tuple[pathlib.Path, int, OSError | None]]:
+        """Delete the oldest closed files while the total exceeds the cap; what was deleted (or
+        failed to be: the error) as ``(path, bytes, error)``."""
+        total = sum(self.closed.values()) + current_bytes
+        out: list[tuple[pathlib.Path, int, OSError | None]] = []
+        if total <= self.max_total_bytes:
+            return out
+
+        def age(p: pathlib.Path) -> tuple[int, str]:
+            try:
+                return p.stat().st_mtime_ns, p.name
+            except OSError:
+                return 0, p.name
+
+        for old in sorted((p for p in self.closed if p != current), key=age):
+            size = self.closed.pop(old)
+            try:
+                old.unlink()
+            except FileNotFoundError:
+                pass  # gone already: no longer counted
+            except OSError as exc:
+                out.append((old, size, exc))
+                continue
+            else:
+                out.append((old, size, None))
+            total -= size
+            if total <= self.max_total_bytes:
+                break
+        return out
+
+
+class RejectionLimiter:
+    """Token bucket per topic (module docstring)."""
+
+    def __init__(self, rate_per_s: float, clock_ns: Callable[[], int]) -> None:
+        if not rate_per_s > 0:
+            raise ValueError(f"recorder.rejections_per_s: {rate_per_s}: allowed > 0")
+        self.rate_per_s, self.clock_ns = float(rate_per_s), clock_ns
+        self.suppressed: dict[str, int] = {}
+        self._tokens: dict[str, tuple[float, int]] = {}
+        self._pending: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def allow(self, topic: str) -> bool:
+        now = self.clock_ns()
+        rate = self.rate_per_s
+        tokens, t0 = self._tokens.get(topic, (rate, now))
+        tokens = min(rate, tokens + max(0, now - t0) * 1e-9 * rate)
+        if tokens >= 1.0:
+            self._tokens[topic] = (tokens - 1.0, now)
+            return True
+        self._tokens[topic] = (tokens, now)
+        with self._lock:
+            self._pending[topic] = self._pending.get(topic, 0) + 1
+            self.suppressed[topic] = self.suppressed.get(topic, 0) + 1
+        return False
+
+    def take_pending(self) -> dict[str, int]:
+        """Counts refused since the last call, per topic (the writer thread summarises them)."""
+        with self._lock:
+            pending, self._pending = self._pending, {}
+        return pending

@@ -100,6 +100,7 @@ class Daemon(Inputs):
         self.last_checkpoint_ns = 0
         self._checkpoint_write: asyncio.Future | None = None
         self._checkpoint_refused = self._checkpoint_failing = False
+        self._checkpoint_limits: checkpoint.CheckpointLimits | None = None
         self.checkpoint_write_errors = 0
         self.preflight_checks: list[pf.Check] = []
         self.margin_checks = pf.margin_checks(cfg)  # the config's margins against its floors: fixed for a run
@@ -290,33 +291,42 @@ class Daemon(Inputs):
 
     def checkpoint_limits(self) -> checkpoint.CheckpointLimits:
         """What a checkpoint must satisfy, from this configuration (companion.daemon.checkpoint)."""
-        return checkpoint.CheckpointLimits.from_config(self.cfg.controller, self.cascade.snapshot().centres,
-                                                       self.cfg.failsafe.thrust_max_norm, self.cfg.failsafe.tilt_max_deg)
+        if self._checkpoint_limits is None:
+            self._checkpoint_limits = checkpoint.CheckpointLimits.from_config(
+                self.cfg.controller, self.cascade.snapshot().centres, self.cfg.failsafe.thrust_max_norm,
+                self.cfg.failsafe.tilt_max_deg)
+        return self._checkpoint_limits
 
     def save_checkpoint(self) -> asyncio.Future:
-        """Write the adaptation state to ``checkpoint.path`` atomically, in an executor thread; a
-        state the next start would refuse (outside the limits) is not written over a good file."""
-        path = self.cfg.checkpoint_path
+        """Write the adaptation state to ``checkpoint.path`` atomically, validated first, both in an
+        executor thread (not in the loop); a state the next start would refuse (outside the limits)
+        is not written over a good file. The future's result is None or the exception (recorded)."""
+        path, limits = self.cfg.checkpoint_path, self.checkpoint_limits()
         text = json.dumps(self.cascade.snapshot().to_dict())
-        try:
-            checkpoint.parse(path, text, self.checkpoint_limits())
-        except checkpoint.CheckpointError as exc:
-            if not self._checkpoint_refused:
-                self.event("checkpoint_not_written", f"the state is outside the checkpoint limits: {exc}")
-            self._checkpoint_refused = True
-            done = asyncio.get_running_loop().create_future()
-            done.set_result(None)
-            return done
-        self._checkpoint_refused = False
-        fut = asyncio.get_running_loop().run_in_executor(None, checkpoint.write_atomic, path, text)
+
+        def work() -> Exception | None:
+            try:
+                checkpoint.parse(path, text, limits)
+                checkpoint.write_atomic(path, text)
+            except Exception as exc:  # noqa: BLE001 - reported by _checkpoint_written, on the loop
+                return exc
+            return None
+
+        fut = asyncio.get_running_loop().run_in_executor(None, work)
         fut.add_done_callback(self._checkpoint_written)
         return fut
 
     def _checkpoint_written(self, fut: asyncio.Future) -> None:
-        exc = None if fut.cancelled() else fut.exception()
+        exc = None if fut.cancelled() else fut.result()
+        if isinstance(exc, checkpoint.CheckpointError):
+            if not self._checkpoint_refused:
+                self.event("checkpoint_not_written", f"the state is outside the checkpoint limits: {exc}")
+            self._checkpoint_refused = True
+            return
+        self._checkpoint_refused = False
         if exc is not None:
             self.checkpoint_write_errors += 1
-            if self.checkpoint_write_errors == 1 or not self._checkpoint_failing:
+            if not self._checkpoint_failing:
                 self.event("checkpoint_write_failed", f"{self.cfg.checkpoint_path}: {type(exc).__name__}: {exc} "
                                                       f"({self.checkpoint_write_errors} failed writes)")
             self._checkpoint_failing = True

@@ -162,3 +162,16 @@ def test_rejection_records_are_rate_limited_and_counted(tmp_path):
     summaries = _events(path, "records_suppressed")
     assert sum(e["count"] for e in summaries) == suppressed and summaries[-1]["total"] == suppressed
     assert rec.drops == 0
+
+
+def test_a_garbage_vo_flood_through_the_daemon_is_counted_in_status(tmp_path):
+    """The daemon's own VO error path (inputs.on_vo_error) into its recorder, read by `status`."""
+    from tests.daemon.offline import offline_daemon
+
+    t = [5_000_000_000]
+    with offline_daemon(t) as (d, _events_seen):
+        for _ in range(2000):  # one instant of the daemon's clock: only the burst passes
+            d.on_vo_error("datagram: bad CRC")
+        rec = d.status()["recorder"]
+    assert rec["suppressed"] == {"/vo": 2000 - 50} and rec["drops"] == 0
+    assert d.status()["vo_rejected"] >= 2000  # the daemon's own count is untouched

@@ -32,7 +32,10 @@ def replay(path: str) -> dict:
     meta = c.metadata.get("config")
     if meta is None:
         raise ValueError(f"{path}: no 'config' metadata (not a daemon recording)")
-    cfg = {k: json.loads(v) for k, v in meta.items()}
+    try:
+        cfg = {k: json.loads(v) for k, v in meta.items()}
+    except (ValueError, RecursionError) as exc:
+        raise ValueError(f"{path}: the config metadata is not valid JSON ({type(exc).__name__})") from None
     controller = parse_controller_config(yaml.safe_load(cfg["controller_yaml"]), source=f"{path}:controller_yaml")
     fs = cfg["failsafe"]
     rate_hz = float(cfg["rate_hz"])

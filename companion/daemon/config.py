@@ -117,7 +117,7 @@ MARGIN_CONDITIONS = {"inner_lag_s": Num(0.0, 2.0), "vo_latency_s": Num(0.0, 1.0)
 MODE_KIND = Choice(("normal", "shadow"))
 ROTATE_MB = Num(0.0625, 65536, unit="MiB")
 ROTATE_MB_DEFAULT = 256
-MAX_TOTAL_MB = Num(1, 2**24, unit="MiB", doc="the recorder's files in recorder.dir, oldest deleted beyond it")
+MAX_TOTAL_MB = Num(1, 2**24, integer=True, unit="MiB", doc="the recorder's files in recorder.dir, oldest deleted beyond it")
 MAX_TOTAL_MB_DEFAULT = 2048
 
 

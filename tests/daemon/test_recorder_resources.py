@@ -175,3 +175,20 @@ def test_a_garbage_vo_flood_through_the_daemon_is_counted_in_status(tmp_path):
         rec = d.status()["recorder"]
     assert rec["suppressed"] == {"/vo": 2000 - 50} and rec["drops"] == 0
     assert d.status()["vo_rejected"] >= 2000  # the daemon's own count is untouched
+
+
+def test_the_config_keys_and_their_errors():
+    import pytest
+
+    from companion.config import ConfigError
+    from companion.daemon.config import load_daemon_config
+    from tests.daemon.test_loop_config import SITL
+
+    c = load_daemon_config(SITL)
+    assert c.recorder_max_total_bytes == 2048 * 2**20 and c.recorder_rejections_per_s == 50
+    with pytest.raises(ConfigError) as e:
+        load_daemon_config(SITL, {"recorder.max_total_mb": 300})
+    assert str(e.value) == (f"{SITL}: recorder.max_total_mb = 300: allowed >= 2 x recorder.rotate_mb = 512 "
+                            f"(a file can grow to twice rotate_mb before it rotates)")
+    with pytest.raises(ConfigError, match="recorder.rejections_per_s"):
+        load_daemon_config(SITL, {"recorder.rejections_per_s": 0})

@@ -62,9 +62,8 @@ class RecorderStats:
     ``suppressed`` (per topic), not dropped: their count is recorded (``records_suppressed`` events)."""
 
     written: int = 0
-    drops: int = 0
-    queue_full: int = 0
-    lost: int = 0
+    queue_full: int = 0  # written by the producer only
+    lost: int = 0  # written by the writer thread only
     files: deque = field(default_factory=lambda: deque(maxlen=64))
     errors: deque = field(default_factory=lambda: deque(maxlen=MAX_ERRORS))
     error_count: int = 0
@@ -73,6 +72,10 @@ class RecorderStats:
     resumed: int = 0
     deleted_files: int = 0
     deleted_bytes: int = 0
+
+    @property
+    def drops(self) -> int:
+        return self.queue_full + self.lost
 
 
 class Recorder:
@@ -176,7 +179,6 @@ class Recorder:
             self._queue.put_nowait((topic, t, obj))
             return True
         except queue.Full:
-            self.stats.drops += 1
             self.stats.queue_full += 1
             return False
 
@@ -310,7 +312,6 @@ class Recorder:
             self._writer = None
             lost = self._in_file if gone else self._unflushed - self._readable_tail()
             st.lost += lost
-            st.drops += lost
             st.written -= lost  # written counts what is in files
 
     def _readable_tail(self) -> int:
@@ -375,7 +376,6 @@ class Recorder:
                     self._resume(now)
                 if item and self._writer is None:
                     self.stats.lost += 1  # no file: counted, not silently gone
-                    self.stats.drops += 1
                 elif item:
                     topic, t_ns, obj = item
                     if topic == "/controller/snapshot" and self._rotate_pending:

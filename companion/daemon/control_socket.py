@@ -266,6 +266,7 @@ class ControlSocket(ControlServer):
             "link_errors": d.link.stats.handler_errors if d.link else 0,
             "link_rx": d.link.rx_stats() if d.link else None,  # pinned vehicle, dropped senders (issue 12)
             "recording": d.recorder.current_path,
+            "recorder": d.recorder.status(),  # drops, lost, suppressed, errors, failing, deleted (issue 12)
         }
 
     async def handle(self, req: dict) -> dict:

@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="camera stamps: its own clock (default: since boot + offset, drifting) or CLOCK_MONOTONIC")
     p.add_argument("--control-port", type=int, help="JSON control endpoint UDP port (0: off; default 14670)")
     p.add_argument("--truth", metavar="MCAP", help="write ground truth to this MCAP file")
+    p.add_argument("--signing-key-file", metavar="PATH",
+                   help="PX4's SD-card MAVLink signing key file (created by SETUP_SIGNING; signing on while it holds a key)")
     p.add_argument("--attitude-controller", choices=("px4", "neural_fxsmc"))
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 parameter override")
     p.add_argument("--seed", type=int)
@@ -74,6 +76,8 @@ def config_from_args(args) -> MockConfig:
         kw["control_port"] = args.control_port
     if args.truth:
         kw["truth_path"] = args.truth
+    if args.signing_key_file is not None:
+        kw["signing_key_file"] = args.signing_key_file
     if args.attitude_controller:
         kw["attitude_controller"] = args.attitude_controller
     if args.seed is not None:

@@ -21,6 +21,7 @@ Layout (all keys optional; defaults are PX4 SITL's)::
              clock: own, clock_offset_s: 0, clock_drift_ppm: 20, clock_jitter_us: 100,
              frame_yaw_deg: 30, odometry_rate_hz: 0, odometry_on_api: false, timesync: true}
     control_port: 14670             # JSON-over-UDP control endpoint (0: off)
+    signing: {key_file: ""}         # PX4's SD-card signing key file ("": no SD card; sitl_mock/sign_control.py)
     truth: {path: "", rate_hz: 100}   # ground-truth MCAP ("" : no file)
     params: {COM_OBL_RC_ACT: 4, ...}  # PX4 parameter overrides
     airframe:                       # the vehicle: PlantParams overrides on top of the scenario's plant
@@ -131,6 +132,8 @@ class MockConfig:
     max_behind_s: float = setting(Num(0.01, 10.0, unit="s"), 0.25, key="physics.max_behind_s")
     camera: CameraConfig = CameraConfig()
     control_port: int = setting(Num(0, 65535, integer=True), 14670)
+    #: PX4's SD-card signing key file (/mavlink/mavlink-signing-key.bin); "": no SD card (sitl_mock.sign_control)
+    signing_key_file: str = setting(Text(nonempty=False), "", key="signing.key_file")
     truth_path: str = setting(Text(loose=True), "", key="truth.path")
     truth_rate_hz: float = setting(Num(1.0, 1000.0, unit="Hz"), 100.0, key="truth.rate_hz")
     params: Mapping[str, float] = field(default_factory=dict)

@@ -105,6 +105,7 @@ def control_request(v: Vehicle, req: dict) -> dict:
         st, ap, e = v.plant.state, v.commander, v.est
         cam = v.camera
         return {"ok": True, "t_s": v.t_s, "armed": ap.armed, "nav_state": nav_name(ap.nav),
+                "signing": v.rx.sign_control.status(), "links": v.rx.link_counters(),
                 "user_mode": nav_name(ap.user_mode), "failsafe": ap.failsafe_action.name, "landed": ap.landed,
                 "p_enu_m": st.p_enu_m.tolist(), "v_enu_m_s": st.v_enu_m_s.tolist(),
                 "q_enu_flu": st.q_enu_flu.tolist(), "on_ground": v.plant.on_ground,

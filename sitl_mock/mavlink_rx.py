@@ -38,6 +38,7 @@ from sitl_mock.flight_modes import Sticks
 from sitl_mock.links import MavlinkInstance, interval_us
 from sitl_mock.nav_states import Nav, nav_from_request
 from sitl_mock.params import ParamError, decode_value, encode_value
+from sitl_mock.sign_control import SignControl
 
 if TYPE_CHECKING:
     from sitl_mock.vehicle import Vehicle
@@ -53,6 +54,11 @@ class MavlinkReceiver:
     def __init__(self, vehicle: Vehicle):
         self.vehicle = vehicle
         self._param_queue: list[tuple[MavlinkInstance, str]] = []
+        self.sign_control = SignControl(vehicle.cfg.signing_key_file, vehicle.statustext)
+
+    def link_counters(self) -> dict:
+        """Per link: frames handled, and refused (BAD_DATA: a bad CRC, or signing: unsigned / forged / replayed)."""
+        return {lk.name: {"rx": lk.rx, "rx_errors": lk.rx_errors, "tx": lk.tx} for lk in self.vehicle.links}
 
     def send_queued_params(self) -> None:
         """PARAM_REQUEST_LIST is answered a few PARAM_VALUEs per tick (PX4 also spreads the list over time)."""
@@ -83,6 +89,13 @@ class MavlinkReceiver:
     @staticmethod
     def _for_us(msg) -> bool:
         return msg.target_system in (0, SYSID) and msg.target_component in (0, COMPID)
+
+    def _on_setup_signing(self, link, msg) -> None:
+        """mavlink_sign_control.cpp check_for_signing (sitl_mock.sign_control)."""
+        if msg.target_system not in (0, SYSID):
+            return
+        what = self.sign_control.setup_signing(msg, self.vehicle.commander.armed)
+        self.vehicle.event("signing", f"SETUP_SIGNING from {msg.get_srcSystem()}/{msg.get_srcComponent()}: {what}")
 
     def _on_set_attitude_target(self, link, msg) -> None:
         """mavlink_receiver.cpp handle_message_set_attitude_target: q + thrust, or rates + thrust."""

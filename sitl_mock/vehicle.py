@@ -237,6 +237,7 @@ class Vehicle:
             link = MavlinkInstance(lc, host, self.rx.on_message, SYSID, COMPID)
             await loop.create_datagram_endpoint(lambda link=link: link, local_addr=(host, lc.listen_port))
             self.links.append(link)
+        self.rx.sign_control.attach_links(self.links)  # MAVLink 2 signing as PX4 (sitl_mock.sign_control)
         if self.vio_out is not None:
             await self.vio_out.open(loop)
         if self.cfg.control_port:
@@ -308,6 +309,7 @@ class Vehicle:
         return summary
 
     def close(self) -> None:
+        self.rx.sign_control.stop()  # PX4 stores the signing timestamp at stop
         if self.truth_rec:
             self.truth_rec.finish()
         if self.vio_out is not None:

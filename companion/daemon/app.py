@@ -36,7 +36,7 @@ from companion.daemon.config import DaemonConfig
 from companion.daemon.control_socket import ControlSocket
 from companion.daemon.estimate import Estimate, EstimateState
 from companion.daemon.inputs import Inputs
-from companion.daemon.link import Link
+from companion.daemon.link import Link, signing_of
 from companion.daemon.loop import FixedRateScheduler, control_step, daemon_cascade
 from companion.daemon.modes import CONTROLLING, Failsafe, Mode
 from companion.daemon.recorder import Recorder
@@ -327,7 +327,7 @@ class Daemon(Inputs):
         self.link = Link(cfg.link.url, sysid=cfg.link.sysid, compid=cfg.link.compid,
                          target_sysid=cfg.link.target_sysid, target_compid=cfg.link.target_compid,
                          odometry_rate_hz=cfg.link.odometry_rate_hz, origin_lat_lon_alt=cfg.link.origin_lat_lon_alt,
-                         clock_ns=self.clock_ns)
+                         clock_ns=self.clock_ns, signing=signing_of(cfg.link))
         self.link.on_message.append(self.on_message)
         await self.link.start()
         self._closers.append(self.link.close)

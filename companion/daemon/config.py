@@ -15,7 +15,7 @@ its default and docs/daemon.md for meanings.
 from __future__ import annotations
 
 import pathlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
 from companion.config import ControllerConfig, load_controller_config
@@ -58,6 +58,14 @@ class LinkConfig:
     target_compid: int = setting(ID, 1)
     odometry_rate_hz: float = setting(Num(10, 100, unit="Hz", doc="ODOMETRY forwarded to EKF2 (it wants 30-50)"), 40.0)
     origin_lat_lon_alt: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+    # MAVLink 2 signing (issue 12; companion.signing, docs/daemon.md "Signing"): off while key_file is null.
+    #: the shared secret (64 hex digits, mode 0600); relative to the daemon file
+    signing_key_file: str | None = setting(Text(nullable=True), None, key="signing.key_file")
+    #: where our and the peers' signing timestamps persist; null: key_file + ".daemon-ts"
+    signing_timestamp_file: str | None = setting(Text(nullable=True), None, key="signing.timestamp_file")
+    signing_link_id: int = setting(Num(0, 255, integer=True), 1, key="signing.link_id")
+    #: messages accepted unsigned (signing.allow_unsigned: a list of MAVLink message names)
+    signing_allow_unsigned: tuple[str, ...] = ("RADIO_STATUS",)
 
 
 #: ``link.origin`` keys and their ranges, in the order of ``LinkConfig.origin_lat_lon_alt``.
@@ -175,7 +183,35 @@ def _link(r: Reader) -> LinkConfig:
     origin = r.sub("origin")
     lat_lon_alt = tuple(origin.get(k, spec, d) for (k, spec), d in zip(ORIGIN.items(), default_of(LinkConfig, "origin_lat_lon_alt")))
     origin.done()
-    return r.read(LinkConfig, origin_lat_lon_alt=lat_lon_alt)
+    sig = r.sub("signing")
+    allow = sig.raw("allow_unsigned", list(LinkConfig.signing_allow_unsigned))
+    from companion.signing import SigningError, check_private, message_ids, read_key  # noqa: PLC0415
+
+    try:
+        if not isinstance(allow, list) or not all(isinstance(a, str) for a in allow):
+            raise ValueError("not a list of names")
+        message_ids(allow)
+    except ValueError as exc:
+        raise sig.fail("allow_unsigned", allow, f"allowed a list of MAVLink common message names, e.g. "
+                       f"[RADIO_STATUS] ({exc})") from None
+    link = r.read(LinkConfig, origin_lat_lon_alt=lat_lon_alt, signing_allow_unsigned=tuple(allow))
+    if link.signing_key_file is None:
+        if link.signing_timestamp_file is not None:
+            raise sig.fail("timestamp_file", link.signing_timestamp_file, "allowed only with signing.key_file set")
+        return link
+    base = pathlib.Path(r.source).parent if r.source and not r.source.startswith("<") else pathlib.Path(".")
+    key = str(base / link.signing_key_file)
+    ts = str(base / link.signing_timestamp_file) if link.signing_timestamp_file else key + ".daemon-ts"
+    try:
+        read_key(key)
+    except SigningError as exc:
+        raise sig.fail("key_file", link.signing_key_file, str(exc).replace("signing key file ", "the key file ", 1)) from None
+    try:
+        if pathlib.Path(ts).exists():
+            check_private(pathlib.Path(ts), "signing timestamp file")
+    except SigningError as exc:
+        raise sig.fail("timestamp_file", ts, str(exc)) from None
+    return replace(link, signing_key_file=key, signing_timestamp_file=ts)
 
 
 def _vo(r: Reader) -> VoConfig:

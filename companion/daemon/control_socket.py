@@ -183,6 +183,8 @@ class ControlSocket:
             "setpoints_sent": d.link.stats.setpoints_sent if d.link else 0,
             "odometry_sent": d.link.stats.odometry_sent if d.link else 0,
             "link_errors": d.link.stats.handler_errors if d.link else 0,
+            "link_rejected": d.link.stats.rx_rejected if d.link else 0,  # BAD_DATA: CRC, unsigned, forged, replayed
+            "signing": d.link.signing_status() if d.link else None,  # companion.signing counters (None: off)
             "recording": d.recorder.current_path,
         }
 

@@ -95,6 +95,16 @@ def decode_param_value(msg) -> float:
     return float(msg.param_value)
 
 
+def signing_of(cfg: LinkConfig):
+    """The `companion.signing.Signing` of a link config (``link.signing``), None while it is off."""
+    if cfg.signing_key_file is None:
+        return None
+    from companion.signing import Signing, message_ids  # noqa: PLC0415
+
+    return Signing.from_files(cfg.signing_key_file, cfg.signing_timestamp_file, link_id=cfg.signing_link_id,
+                              allow_unsigned=message_ids(cfg.signing_allow_unsigned))
+
+
 @dataclass(frozen=True)
 class VehicleState:
     """What the vehicle last told us. Times are the companion's monotonic seconds."""
@@ -133,6 +143,7 @@ class LinkStats:
     odometry_sent: int = 0
     handler_errors: int = 0
     last_error: str = ""
+    rx_rejected: int = 0  # frames pymavlink refused (BAD_DATA: a bad CRC, or signing: unsigned / forged / replayed)
     rx_t0_s: float = field(default_factory=time.monotonic)
 
 
@@ -154,7 +165,9 @@ class Link:
         odometry_rate_hz: float = default_of(LinkConfig, "odometry_rate_hz"),
         origin_lat_lon_alt: tuple[float, float, float] = default_of(LinkConfig, "origin_lat_lon_alt"),
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        signing=None,
     ) -> None:
+        """``signing``: a `companion.signing.Signing` (MAVLink 2 signing on this link) or None."""
         device, baud = parse_endpoint(url)
         spec_of(LinkConfig, "odometry_rate_hz").check("link.odometry_rate_hz", odometry_rate_hz)  # the config's range
         kw = {"baud": baud} if baud else {}
@@ -162,6 +175,9 @@ class Link:
                                                dialect="common", autoreconnect=True, **kw)
         if self.conn.WIRE_PROTOCOL_VERSION != "2.0":
             raise RuntimeError("pymavlink was imported for MAVLink 1 before companion.daemon.link; set MAVLINK20=1")
+        self.signing = signing
+        if signing is not None:
+            signing.attach(self.conn.mav)  # sign what we send; refuse unsigned / forged / replayed frames
         self.url = url
         self.target_sysid, self.target_compid = target_sysid, target_compid
         self.clock_ns = clock_ns
@@ -193,7 +209,16 @@ class Link:
             pass
         for t in self._tasks:
             t.cancel()
+        if self.signing is not None:
+            try:
+                self.signing.save()  # the timestamps outlive us: a frame of this run is a replay in the next
+            except OSError as exc:
+                self.stats.last_error = f"signing timestamps not saved: {exc}"
         self.conn.close()
+
+    def signing_status(self) -> dict | None:
+        """Signing counters (`companion.signing.SigningCounters`), None with signing off."""
+        return None if self.signing is None else self.signing.snapshot()
 
     # ------------------------------------------------------------------ receive
     def _on_readable(self) -> None:
@@ -204,6 +229,9 @@ class Link:
                 return
             if msg is None:
                 return
+            if msg.get_type() == "BAD_DATA":  # a bad CRC, or (signing on) an unsigned / forged frame
+                self.stats.rx_rejected += 1
+                continue
             self.stats.rx_msgs += 1
             try:
                 self._handle(msg)
@@ -250,6 +278,11 @@ class Link:
     # ------------------------------------------------------------------ periodic
     async def _periodic(self) -> None:
         while True:
+            if self.signing is not None:
+                try:
+                    self.signing.tick()  # persist the timestamps every companion.signing.SAVE_INTERVAL_S
+                except OSError as exc:
+                    self.stats.last_error = f"signing timestamps not saved: {exc}"
             self.send_heartbeat()
             self.conn.mav.timesync_send(0, self.clock_ns())
             self.stats.tx_msgs += 1

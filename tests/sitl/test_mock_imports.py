@@ -2,9 +2,10 @@
 
 - the PX4 stand-ins (commander, failsafe, land detector, flight modes, nav states, parameters,
   EKF2 stand-in, camera, battery, timesync) are pure: no sockets, clocks, files or MAVLink codec;
-  the I/O is in the shell (vehicle, mavlink_rx, links, telemetry, control_endpoint, vio_link, truth);
+  the I/O is in the shell (vehicle, mavlink_rx, links, telemetry, control_endpoint, vio_link, truth,
+  sign_control);
 - of the companion the mock uses only what both ends share: frames, the VIO datagram, the
-  TIMESYNC filter, and the paper's controller for the optional attitude inner loop; never the
+  TIMESYNC filter, MAVLink 2 signing (companion.signing), and the paper's controller for the optional attitude inner loop; never the
   flight path's logic it is there to test, nor mavsdk (clients drive the mock);
 - sitl_mock/world/ (the world `companion sim` also runs) imports nothing of the MAVLink shell.
 """
@@ -19,11 +20,12 @@ import pytest
 MOCK = pathlib.Path(__file__).resolve().parents[2] / "sitl_mock"
 PURE = ("commander", "failsafe", "land_detector", "flight_modes", "nav_states", "params", "estimator", "camera",
         "battery", "timesync")
-SHELL = ("vehicle", "mavlink_rx", "links", "telemetry", "control_endpoint", "vio_link", "truth", "__main__", "bench")
+SHELL = ("vehicle", "mavlink_rx", "links", "telemetry", "control_endpoint", "vio_link", "truth", "__main__", "bench",
+         "sign_control")
 IO = ("asyncio", "socket", "selectors", "time", "json", "yaml", "pymavlink", "mcap", "os", "sys", "pathlib",
       "subprocess", "signal", "threading")
 COMPANION_SHARED = ("companion.frames", "companion.vo", "companion.daemon.vo_clock", "companion.control",
-                    "companion.config", "companion.validate")
+                    "companion.config", "companion.validate", "companion.signing")  # signing: the MAVLink 2 rule both ends check
 #: ``sitl_mock.bench`` times the mock as a process: it starts it with the project's process tooling.
 TOOLING = {"bench.py": ("companion.procs", "companion.local_stack")}
 

@@ -137,14 +137,15 @@ def mock_config(ports: Ports, run_dir: pathlib.Path) -> dict:
     }
 
 
-def router_argv(ports: Ports, stats: pathlib.Path, vehicle_url: str | None = None) -> list[str]:
-    """The router between the mock's API link (``vehicle_url``, default UDP) and the others."""
+def router_argv(ports: Ports, stats: pathlib.Path, vehicle_url: str | None = None, *extra: str) -> list[str]:
+    """The router between the mock's API link (``vehicle_url``, default UDP) and the others;
+    ``extra``: more options (``--signing-key FILE``)."""
     return [sys.executable, "-m", "companion", "router",
             "--vehicle", vehicle_url or f"udpin://127.0.0.1:{ports.mock.api_remote}",
             "--endpoint", f"daemon=udp://127.0.0.1:{ports.daemon_link}",
             "--endpoint", f"mavsdk=udp://127.0.0.1:{ports.mavsdk}",
             "--endpoint", f"gcs=udp://127.0.0.1:{ports.gcs}",
-            "--stats-file", str(stats), "--stats-interval", "0.5", "--quiet"]
+            "--stats-file", str(stats), "--stats-interval", "0.5", "--quiet", *extra]
 
 
 def router_heard_vehicle(stats: pathlib.Path) -> bool:
@@ -156,12 +157,14 @@ def router_heard_vehicle(stats: pathlib.Path) -> bool:
 
 
 def start_stack(stack: Stack, ports: Ports, daemon_config: pathlib.Path, mock_extra: dict | None = None,
-                daemon_extra: dict | None = None, vehicle_url: str | None = None, say=lambda msg: None) -> None:
+                daemon_extra: dict | None = None, vehicle_url: str | None = None, say=lambda msg: None,
+                router_extra: tuple[str, ...] = ()) -> None:
     """Start mock, router and daemon in the stack (logs and configs in its ``log_dir``) and wait
     until each is up; a process that exits meanwhile raises `companion.procs.ProcessExited`.
 
     ``mock_extra`` / ``daemon_extra`` add to the generated mock config / daemon overrides;
-    ``vehicle_url`` replaces the router's UDP link to the mock (e.g. a serial pty bridged to it).
+    ``vehicle_url`` replaces the router's UDP link to the mock (e.g. a serial pty bridged to it);
+    ``router_extra``: more router options.
     """
     run_dir = stack.log_dir
     cfg = mock_config(ports, run_dir)
@@ -172,7 +175,7 @@ def start_stack(stack: Stack, ports: Ports, daemon_config: pathlib.Path, mock_ex
     say("starting sitl_mock (vision-only)")
     stack.start("mock", [sys.executable, "-m", "sitl_mock", "--config", str(mock_cfg)])
     say("starting the router")
-    stack.start("router", router_argv(ports, stats, vehicle_url))
+    stack.start("router", router_argv(ports, stats, vehicle_url, *router_extra))
     wait_until(lambda: router_heard_vehicle(stats), 30, "the router to hear the vehicle", watch=stack)
     say("starting the daemon")
     stack.start("daemon", daemon_argv(daemon_config, {**ports.daemon_overrides(run_dir), **(daemon_extra or {})}))

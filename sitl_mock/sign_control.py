@@ -2,7 +2,7 @@
 
 - **The key lives on the SD card** (``signing.key_file``, PX4's ``/mavlink/mavlink-signing-key.bin``):
   32 key bytes then the 64-bit little-endian timestamp (PX4's original 40-byte record, which PX4
-  main still reads; it writes a 56-byte record with a magic, a version and a CRC). No file, or an
+  main still reads; it writes a 52-byte record with a magic, a version and a CRC). No file, or an
   all-zero key with a zero timestamp: signing is off, everything is accepted, nothing is signed.
   No ``key_file`` configured: no SD card, SETUP_SIGNING cannot be stored (a STATUSTEXT says so).
 - **Signing on**: every link signs what it sends (link id = the instance's index) and accepts
@@ -51,7 +51,7 @@ class SignControl:
         if self.path is None or not self.path.exists():
             return None, 0
         data = self.path.read_bytes()
-        if len(data) not in (RECORD_LEN, RECORD_LEN + 16):
+        if len(data) not in (RECORD_LEN, RECORD_LEN + 12):  # PX4 main appends magic, version, reserved, CRC32
             self.storage_error = f"{self.path}: {len(data)} bytes, not a key record"
             return None, 0
         return data[:KEY_LEN], struct.unpack("<Q", data[KEY_LEN:RECORD_LEN])[0]

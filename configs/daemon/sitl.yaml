@@ -10,6 +10,8 @@ link:
   target_compid: 1
   odometry_rate_hz: 40               # ODOMETRY forwarded to EKF2 (30-50 Hz), from boot
   origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}   # SET_GPS_GLOBAL_ORIGIN once fused
+  signing: {key_file: null, timestamp_file: null, link_id: 1, allow_unsigned: [RADIO_STATUS]}
+                                     # MAVLink 2 signing, off while key_file is null (docs/daemon.md "Signing")
 
 vo:
   source: udp                        # udp | mavlink | replay

@@ -5,6 +5,8 @@ link:
   url: /dev/ttyTHS1:921600
   odometry_rate_hz: 30               # 30 Hz ODOMETRY is ~3 kB/s of a 92 kB/s link
   origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
+  # MAVLink 2 signing (docs/daemon.md "Signing on a real vehicle"): uncomment once PX4 has the key
+  # signing: {key_file: /etc/companion/mavlink.key, timestamp_file: /var/lib/companion/mavlink.daemon-ts}
 
 vo:
   source: udp

@@ -185,7 +185,7 @@ def _link(r: Reader) -> LinkConfig:
     origin.done()
     sig = r.sub("signing")
     allow = sig.raw("allow_unsigned", list(LinkConfig.signing_allow_unsigned))
-    from companion.signing import SigningError, check_private, message_ids, read_key  # noqa: PLC0415
+    from companion.signing import SigningError, TimestampStore, message_ids, read_key  # noqa: PLC0415
 
     try:
         if not isinstance(allow, list) or not all(isinstance(a, str) for a in allow):
@@ -207,8 +207,7 @@ def _link(r: Reader) -> LinkConfig:
     except SigningError as exc:
         raise sig.fail("key_file", link.signing_key_file, str(exc).replace("signing key file ", "the key file ", 1)) from None
     try:
-        if pathlib.Path(ts).exists():
-            check_private(pathlib.Path(ts), "signing timestamp file")
+        TimestampStore(ts).load()  # mode 0600 and readable, or absent (a first start)
     except SigningError as exc:
         raise sig.fail("timestamp_file", ts, str(exc)) from None
     return replace(link, signing_key_file=key, signing_timestamp_file=ts)

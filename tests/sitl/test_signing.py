@@ -213,12 +213,17 @@ def test_daemon_signing_is_off_by_default_and_its_keys_are_validated(tmp_path):
     msg = str(err.value)
     assert str(SITL) in msg and "link.signing.key_file" in msg and "0644" in msg and "chmod 600" in msg
     os.chmod(key, 0o600)
+    bad_ts = tmp_path / "ts.json"
+    bad_ts.write_text("[1, 2")
+    os.chmod(bad_ts, 0o600)
     for overrides, words in (({"link.signing.allow_unsigned": ["HEARTBEET"]}, ["link.signing.allow_unsigned", "HEARTBEET"]),
                              ({"link.signing.allow_unsigned": "HEARTBEAT"}, ["link.signing.allow_unsigned", "a list"]),
                              ({"link.signing.link_id": 300}, ["link.signing.link_id", "300"]),
                              ({"link.signing.timestamp_file": "x"}, ["link.signing.timestamp_file", "key_file"]),
                              ({"link.signing.key_file": str(tmp_path / "nope")}, ["no such file", "keygen"]),
-                             ({"link.signing.kee_file": "x"}, ["link.signing.kee_file"])):
+                             ({"link.signing.kee_file": "x"}, ["link.signing.kee_file"]),
+                             ({"link.signing.key_file": str(key), "link.signing.timestamp_file": str(bad_ts)},
+                              ["link.signing.timestamp_file", str(bad_ts), "delete the file"])):
         with pytest.raises(ConfigError) as err:
             load_daemon_config(SITL, overrides)
         for w in words:

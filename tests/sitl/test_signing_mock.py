@@ -129,3 +129,34 @@ def test_a_provisioned_key_survives_a_restart_and_setup_signing_is_refused_while
         assert struct.unpack("<Q", sd_key.read_bytes()[32:])[0] > before  # the timestamp was stored at stop
     finally:
         owner.close()
+
+
+def test_companion_signing_provision_installs_and_rotates_the_key(start_mock, tmp_path):
+    import subprocess
+    import sys
+
+    from companion.procs import REPO
+
+    sd_key = tmp_path / "mavlink-signing-key.bin"
+    mp = start_mock("--vision", "--signing-key-file", str(sd_key))
+    keys = [tmp_path / f"k{i}" for i in range(3)]
+    for k in keys:
+        sg.write_new_key(k)
+
+    def provision(key, *extra, timeout="30"):
+        return subprocess.run([sys.executable, "-m", "companion", "signing", "provision", "--key", str(key),
+                               "--mavlink", f"udpin:127.0.0.1:{mp.api_remote}", "--timeout", timeout, *extra],
+                              capture_output=True, text=True, cwd=REPO, timeout=120)
+
+    out = provision(keys[0])
+    assert out.returncode == 0 and "provisioned: 1/1" in out.stdout, out.stderr
+    assert sd_key.read_bytes()[:32] == sg.read_key(keys[0])
+    # A key change unsigned is refused (PX4: only signed with the current key) ...
+    out = provision(keys[1], timeout="5")
+    assert out.returncode == 1 and "--current-key" in out.stderr
+    assert sd_key.read_bytes()[:32] == sg.read_key(keys[0])
+    assert _status(mp)["signing"]["unsigned_rejected"] >= 1
+    # ... and accepted signed with it.
+    out = provision(keys[1], "--current-key", str(keys[0]))
+    assert out.returncode == 0, out.stderr
+    assert sd_key.read_bytes()[:32] == sg.read_key(keys[1])

@@ -38,6 +38,7 @@ import json
 import os
 import pathlib
 import stat
+import threading
 import time
 from dataclasses import asdict, dataclass
 
@@ -293,17 +294,26 @@ class Signing:
     def timestamp(self) -> int:
         return max([self.state.timestamp] + [m.signing.timestamp for m in self.mavs])
 
-    def save(self) -> None:
-        """Persist the timestamps now (at close; `tick` does it periodically)."""
+    def checkpoint(self) -> tuple[int, dict[tuple[int, int, int], int]]:
+        """What to persist, taken now (cheap: no I/O), for `TimestampStore.save` elsewhere."""
         self.state.timestamp = self.timestamp()
         for m in self.mavs:
             m.signing.timestamp = self.state.timestamp
-        if self.store is not None:
-            self.store.save(self.state.timestamp, self.state.streams)
         self._saved_s = self.clock_s()
+        return self.state.timestamp, dict(self.state.streams)
+
+    def save(self) -> None:
+        """Persist the timestamps now (at close; `due` + `checkpoint` periodically)."""
+        ts, streams = self.checkpoint()
+        if self.store is not None:
+            self.store.save(ts, streams)
+
+    def due(self) -> bool:
+        """A periodic save is due (every ``SAVE_INTERVAL_S``) and there is a store."""
+        return self.store is not None and self.clock_s() - self._saved_s >= SAVE_INTERVAL_S
 
     def tick(self) -> None:
-        if self.clock_s() - self._saved_s >= SAVE_INTERVAL_S:
+        if self.due():
             self.save()
 
     def snapshot(self) -> dict:
@@ -337,6 +347,9 @@ class FrameVerifier:
         self.allow_unsigned = frozenset(allow_unsigned)
         self.clock_s = clock_s
         self._saved_s = clock_s()
+        self._saver: threading.Thread | None = None
+        self.save_errors = 0
+        self.last_save_error = ""
 
     def check(self, raw: bytes, msgid: int, sysid: int, compid: int) -> str:
         c = self.state.counters
@@ -352,14 +365,35 @@ class FrameVerifier:
             c.unsigned_rejected += 1
             verdict = "unsigned"
         if self.store is not None and self.clock_s() - self._saved_s >= SAVE_INTERVAL_S:
-            self.save()
+            self._save_in_background()
         return verdict
 
+    def _save_in_background(self) -> None:
+        """The periodic save on a thread: an fsync on a slow card must not stall the routing loop."""
+        self._saved_s = self.clock_s()
+        if self._saver is not None and self._saver.is_alive():
+            return  # the previous one is still writing; the next tick tries again
+        self.state.timestamp = max(self.state.timestamp, now_timestamp())
+        args = (self.state.timestamp, dict(self.state.streams))
+
+        def write() -> None:
+            try:
+                self.store.save(*args)
+            except OSError as exc:
+                self.save_errors += 1
+                self.last_save_error = str(exc)
+
+        self._saver = threading.Thread(target=write, name="signing-timestamps", daemon=True)
+        self._saver.start()
+
     def save(self) -> None:
+        """Persist now, on this thread (at close)."""
+        if self._saver is not None:
+            self._saver.join()
         if self.store is not None:
             self.state.timestamp = max(self.state.timestamp, now_timestamp())
             self.store.save(self.state.timestamp, self.state.streams)
         self._saved_s = self.clock_s()
 
     def snapshot(self) -> dict:
-        return asdict(self.state.counters)
+        return {**asdict(self.state.counters), "save_errors": self.save_errors}

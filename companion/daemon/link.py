@@ -278,9 +278,10 @@ class Link:
     # ------------------------------------------------------------------ periodic
     async def _periodic(self) -> None:
         while True:
-            if self.signing is not None:
-                try:
-                    self.signing.tick()  # persist the timestamps every companion.signing.SAVE_INTERVAL_S
+            if self.signing is not None and self.signing.due():  # every companion.signing.SAVE_INTERVAL_S
+                ts, streams = self.signing.checkpoint()
+                try:  # the write and its fsync on a worker thread: a slow disk never stalls the loop
+                    await asyncio.get_running_loop().run_in_executor(None, self.signing.store.save, ts, streams)
                 except OSError as exc:
                     self.stats.last_error = f"signing timestamps not saved: {exc}"
             self.send_heartbeat()

@@ -228,3 +228,36 @@ def test_daemon_signing_is_off_by_default_and_its_keys_are_validated(tmp_path):
             load_daemon_config(SITL, overrides)
         for w in words:
             assert w in str(err.value), (overrides, str(err.value))
+
+
+def test_the_periodic_saves_write_the_timestamps_off_the_loop(tmp_path):
+    """The daemon's link (asyncio: the write on an executor thread) and the router's verifier (a
+    thread), each with a clock that makes a save due at once."""
+    import asyncio
+
+    from companion.daemon.link import Link
+    from companion.procs import free_udp_port
+
+    later = iter(range(0, 10**6, 100)).__next__  # every reading 100 s after the last
+    s = sg.Signing(KEY, sg.TimestampStore(tmp_path / "daemon-ts"), clock_s=later)
+
+    async def run() -> bool:
+        link = Link(f"udpin:127.0.0.1:{free_udp_port()}", signing=s)
+        await link.start()
+        try:
+            for _ in range(3000):  # the first periodic turn writes; bounded only against a hang
+                if (tmp_path / "daemon-ts").exists():
+                    return True
+                await asyncio.sleep(0.01)
+            return False
+        finally:
+            await link.close()
+
+    assert asyncio.run(run()), "no periodic save while the link ran"
+    assert sg.TimestampStore(tmp_path / "daemon-ts").load()[0] >= s.state.timestamp - 1
+    v = sg.FrameVerifier(KEY, sg.TimestampStore(tmp_path / "router-ts"), clock_s=later)
+    sender = _mav()
+    assert v.check(_pack(sender, sender.heartbeat_encode(18, 8, 0, 0, 4)), 0, 1, 191) == "ok"
+    v._saver.join()
+    ts, streams = sg.TimestampStore(tmp_path / "router-ts").load()
+    assert (1, 1, 191) in streams and v.snapshot()["save_errors"] == 0

@@ -265,6 +265,8 @@ class ControlSocket(ControlServer):
             "odometry_sent": d.link.stats.odometry_sent if d.link else 0,
             "link_errors": d.link.stats.handler_errors if d.link else 0,
             "link_rx": d.link.rx_stats() if d.link else None,  # pinned vehicle, dropped senders (issue 12)
+            "link_rejected": d.link.stats.bad_frames if d.link else 0,  # BAD_DATA: CRC, unsigned, forged, replayed
+            "signing": d.link.signing_status() if d.link else None,  # companion.signing counters (None: off)
             "recording": d.recorder.current_path,
             "recorder": d.recorder.status(),  # drops, lost, suppressed, errors, failing, deleted (issue 12)
         }

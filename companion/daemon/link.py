@@ -102,6 +102,16 @@ def decode_param_value(msg) -> float:
     return float(msg.param_value)
 
 
+def signing_of(cfg: LinkConfig):
+    """The `companion.signing.Signing` of a link config (``link.signing``), None while it is off."""
+    if cfg.signing_key_file is None:
+        return None
+    from companion.signing import Signing, message_ids  # noqa: PLC0415
+
+    return Signing.from_files(cfg.signing_key_file, cfg.signing_timestamp_file, link_id=cfg.signing_link_id,
+                              allow_unsigned=message_ids(cfg.signing_allow_unsigned))
+
+
 @dataclass(frozen=True)
 class VehicleState:
     """What the vehicle last told us. Times are the companion's monotonic seconds."""
@@ -142,7 +152,7 @@ class LinkStats:
     last_error: str = ""
     rx_t0_s: float = field(default_factory=time.monotonic)
     rx_datagrams: int = 0
-    bad_frames: int = 0  # BAD_DATA: not MAVLink, bad CRC, unknown id (robust parsing)
+    bad_frames: int = 0  # BAD_DATA: not MAVLink, bad CRC, unknown id; signing on: unsigned / forged / replayed
     foreign_datagrams: int = 0  # from an address other than the pinned vehicle's: dropped unparsed
     unpinned_dropped: int = 0  # before the vehicle's address was known: datagrams without a vehicle frame
     params_ignored: int = 0  # PARAM_VALUE for a name the daemon did not ask for
@@ -172,7 +182,9 @@ class Link(RxGuard):
         vehicle_address: str | None = default_of(LinkConfig, "vehicle_address"),
         rx_budget: int = default_of(LinkConfig, "rx_budget"),
         rx_budget_ms: float = default_of(LinkConfig, "rx_budget_ms"),
+        signing=None,
     ) -> None:
+        """``signing``: a `companion.signing.Signing` (MAVLink 2 signing on this link) or None."""
         device, baud = parse_endpoint(url)
         spec_of(LinkConfig, "odometry_rate_hz").check("link.odometry_rate_hz", odometry_rate_hz)  # the config's range
         spec_of(LinkConfig, "vehicle_address").check("link.vehicle_address", vehicle_address)
@@ -183,6 +195,9 @@ class Link(RxGuard):
                                                dialect="common", autoreconnect=True, **kw)
         if self.conn.WIRE_PROTOCOL_VERSION != "2.0":
             raise RuntimeError("pymavlink was imported for MAVLink 1 before companion.daemon.link; set MAVLINK20=1")
+        self.signing = signing
+        if signing is not None:
+            signing.attach(self.conn.mav)  # sign what we send; refuse unsigned / forged / replayed frames
         self.url = url
         self.target_sysid, self.target_compid = target_sysid, target_compid
         self.clock_ns = clock_ns
@@ -216,7 +231,16 @@ class Link(RxGuard):
             pass
         for t in self._tasks:
             t.cancel()
+        if self.signing is not None:
+            try:
+                self.signing.save()  # the timestamps outlive us: a frame of this run is a replay in the next
+            except OSError as exc:
+                self.stats.last_error = f"signing timestamps not saved: {exc}"
         self.conn.close()
+
+    def signing_status(self) -> dict | None:
+        """Signing counters (`companion.signing.SigningCounters`), None with signing off."""
+        return None if self.signing is None else self.signing.snapshot()
 
     # ------------------------------------------------------------------ receive (drain and trust: companion.daemon.link_rx)
     def _handle(self, msg) -> None:
@@ -259,6 +283,12 @@ class Link(RxGuard):
     # ------------------------------------------------------------------ periodic
     async def _periodic(self) -> None:
         while True:
+            if self.signing is not None and self.signing.due():  # every companion.signing.SAVE_INTERVAL_S
+                ts, streams = self.signing.checkpoint()
+                try:  # the write and its fsync on a worker thread: a slow disk never stalls the loop
+                    await asyncio.get_running_loop().run_in_executor(None, self.signing.store.save, ts, streams)
+                except OSError as exc:
+                    self.stats.last_error = f"signing timestamps not saved: {exc}"
             self.send_heartbeat()
             self.conn.mav.timesync_send(0, self.clock_ns())
             self.stats.tx_msgs += 1

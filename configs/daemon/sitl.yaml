@@ -14,6 +14,8 @@ link:
                                      # target_sysid/compid speaks from; other addresses: counted, dropped, never sent to
   rx_budget: 64                      # read drain: at most this many frames ...
   rx_budget_ms: 2.0                  # ... or this long per event-loop turn, then the loop's deadlines run
+  signing: {key_file: null, timestamp_file: null, link_id: 1, allow_unsigned: [RADIO_STATUS]}
+                                     # MAVLink 2 signing, off while key_file is null (docs/daemon.md "Signing")
 
 vo:
   source: udp                        # udp | mavlink | replay

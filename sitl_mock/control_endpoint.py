@@ -120,6 +120,8 @@ def control_request(v: Vehicle, req: dict) -> dict:
                              "ev_sample_age_s": v.estimator.last_sample_age_s},
                 "timesync_converged": v.timesync.converged, "rtf": v.rtf, "cpu": v.cpu_load,
                 "lost_s": v.lost_s,
+                "mavlink": {link.name: {"rx": link.rx, "rx_errors": link.rx_errors} for link in v.links},
+                "dropped_bad": v.dropped_bad,
                 "camera": None if cam is None else {
                     "sent": cam.sent, "dropped": cam.dropped, "reset_counter": cam.reset_counter,
                     "frame_yaw_deg": v.cfg.camera.frame_yaw_deg, "clock": v.cfg.camera.clock,

@@ -72,6 +72,9 @@ class MavlinkInstance(asyncio.DatagramProtocol):
         except Exception:  # a malformed packet must never stop the vehicle
             self.rx_errors += 1
             return
+        if self.mav.buf_len():  # a frame cut short by the datagram's end: dropped and counted, as it never
+            self.rx_errors += 1  # continues in the next datagram (kept, it swallowed the next good frame)
+            self.mav.buf, self.mav.buf_index, self.mav.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.rx_errors += 1

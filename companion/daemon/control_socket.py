@@ -183,6 +183,9 @@ class ControlSocket:
             "setpoints_sent": d.link.stats.setpoints_sent if d.link else 0,
             "odometry_sent": d.link.stats.odometry_sent if d.link else 0,
             "link_errors": d.link.stats.handler_errors if d.link else 0,
+            # pymavlink's parser of the vehicle link: bytes read, frames it refused (BAD_DATA: CRC, prefix, flags)
+            "link_rx_bytes": d.link.conn.mav.total_bytes_received if d.link else 0,
+            "link_rx_errors": d.link.conn.mav.total_receive_errors if d.link else 0,
             "recording": d.recorder.current_path,
         }
 
@@ -215,13 +218,13 @@ class ControlSocket:
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
-            while line := await reader.readline():
+            while line := await _readline(reader, writer):
                 try:
                     req = json.loads(line)
                     if not isinstance(req, dict):
                         raise ValueError("a request is a JSON object")
                     resp = await self.handle(req)
-                except (ValueError, TypeError) as exc:
+                except (ValueError, TypeError, RecursionError) as exc:  # RecursionError: [[[[... nested too deep
                     req, resp = {}, {"ok": False, "error": f"bad request: {exc}"}
                 if "id" in req:
                     resp["id"] = req["id"]
@@ -232,3 +235,12 @@ class ControlSocket:
         finally:
             writer.close()
 
+
+async def _readline(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> bytes:
+    """The next line, or b"" (the connection ends) after answering a line longer than the
+    reader's limit (64 KiB) with an error: readline's ValueError used to escape with a traceback."""
+    try:
+        return await reader.readline()
+    except ValueError:
+        writer.write(b'{"ok": false, "error": "bad request: a line longer than the 64 KiB limit"}\n')
+        return b""

@@ -54,6 +54,18 @@ def test_exposure_is_at_most_2_5(name):
     assert exposure(UNITS[name]) <= MAX_EXPOSURE
 
 
+@needs_analyze
+@pytest.mark.parametrize("name", sorted(UNITS))
+def test_unit_verifies_without_a_warning(tmp_path, name):
+    """`systemd-analyze verify` (ExecStart pointed at this venv's companion): no unknown key, no
+    unknown system-call group, nothing ignored (the security score does not see those)."""
+    unit = tmp_path / name
+    here = str(pathlib.Path(sys.executable).parent / "companion")
+    unit.write_text(UNITS[name].read_text().replace("/opt/companion/venv/bin/companion", here))
+    cp = subprocess.run([ANALYZE, "verify", str(unit)], capture_output=True, text=True)
+    assert cp.returncode == 0 and cp.stdout + cp.stderr == "", cp.stdout + cp.stderr
+
+
 @pytest.mark.parametrize("name, priority", [("companion.service", 50), ("companion-router.service", 40)])
 def test_real_time_and_device_rules_are_kept(name, priority):
     d = directives(UNITS[name])

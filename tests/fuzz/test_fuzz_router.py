@@ -3,11 +3,12 @@ the real pymavlink codec, then damaged) at its vehicle endpoint, the router a re
 
 Budget: 3000 datagrams (seed 12), sent in batches of 100; after each batch the test waits (on
 the router's stats file, an event) until the router has read them. Asserted: the router never
-exits or stalls; it forwards to the GCS endpoint exactly the frames its parser finds
-(byte-identical, in order), every valid frame the fuzzer built among them and none of the
-known-message frames whose CRC the damage broke; every damaged frame is counted (crc_errors and
-skipped_bytes equal a reference parse of the same datagrams); and a real HEARTBEAT sent after the
-fuzz still goes through.
+exits or stalls; every byte is read; the frames it finds (``rx_msgs``) include every valid frame
+the fuzzer built and none of the known-message frames whose CRC the damage broke; every damaged
+frame is counted (``crc_errors``, ``skipped_bytes`` equal a reference parse of the same
+datagrams); it forwards to the GCS endpoint exactly the untargeted ones, byte-identical and in
+order (a frame for a system nobody announced is counted in ``msg_to_unknown``); and a real
+HEARTBEAT sent after the fuzz still goes through.
 """
 
 from __future__ import annotations

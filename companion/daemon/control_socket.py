@@ -267,6 +267,9 @@ class ControlSocket(ControlServer):
             "link_rx": d.link.rx_stats() if d.link else None,  # pinned vehicle, dropped senders (issue 12)
             "link_rejected": d.link.stats.bad_frames if d.link else 0,  # BAD_DATA: CRC, unsigned, forged, replayed
             "signing": d.link.signing_status() if d.link else None,  # companion.signing counters (None: off)
+            # pymavlink's parser of the vehicle link: bytes read, frames it refused (BAD_DATA: CRC, prefix, flags)
+            "link_rx_bytes": d.link.conn.mav.total_bytes_received if d.link else 0,
+            "link_rx_errors": d.link.conn.mav.total_receive_errors if d.link else 0,
             "recording": d.recorder.current_path,
             "recorder": d.recorder.status(),  # drops, lost, suppressed, errors, failing, deleted (issue 12)
         }
@@ -297,4 +300,3 @@ class ControlSocket(ControlServer):
         if cmd == "preflight":
             return {"ok": True, "preflight": pf.as_json(await d.run_preflight())}
         return {"ok": False, "error": f"unknown cmd {cmd!r}; known: status, upload, engage, hold, abort, land, shadow, preflight"}
-

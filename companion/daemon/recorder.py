@@ -273,6 +273,7 @@ class Recorder:
         self._finish_current()
         self._open_next()
         self._rotate_pending = False
+        self._enforce_cap()  # the finished file counts now: the older files are trimmed at once
 
     def _finish_current(self) -> None:
         if self._writer is not None:

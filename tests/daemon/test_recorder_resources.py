@@ -131,8 +131,10 @@ def test_the_directory_total_is_capped_oldest_first(tmp_path):
             rec.offer("/loop", {"seq": i, "pad": "z" * 500}, log_time_ns=i)
             assert rec.wait_for(lambda r: r.stats.written >= i + 1, HANG_GUARD_S)
     ours = sorted(d.glob("companion-*.mcap"))
-    total = sum(p.stat().st_size for p in ours)
-    assert total <= cap + 64 * 1024, (total, [p.name for p in ours])  # + the file being finished
+    sizes = [p.stat().st_size for p in ours]
+    # checked at every flush and rotation: the files before the newest fit under the cap with room
+    # for it (the newest grew after the last check by what a flush interval brought)
+    assert sum(sizes[:-1]) <= cap, (sizes, [p.name for p in ours])
     assert not any(p.exists() for p in old_files), "the earlier run's files are the oldest: deleted first"
     assert (d / "notes.txt").stat().st_size == 300_000 and (d / "truth.mcap").stat().st_size == 300_000
     deleted = [e for p in ours for e in _events(p, "log_deleted")]

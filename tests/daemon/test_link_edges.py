@@ -133,11 +133,13 @@ def test_configured_vehicle_address_ignores_an_earlier_impostor():
     async def run():
         vehicle, impostor = Peer(), Peer()
         link, port = await _link(vehicle_address=f"127.0.0.1:{vehicle.sock.getsockname()[1]}")
+        armed_seen = []
+        link.on_message.append(lambda m: armed_seen.append(link.vehicle.armed))
         try:
             impostor.send(port, impostor.heartbeat(True, OFFBOARD))  # speaks first, with the vehicle's ids
             vehicle.send(port, vehicle.heartbeat(False, POSCTL, mav.MAV_STATE_ACTIVE))
             await _until(lambda: link.vehicle.system_status == mav.MAV_STATE_ACTIVE)
-            assert not link.vehicle.armed and link.rx_stats()["foreign_datagrams"] == 1
+            assert not any(armed_seen) and link.rx_stats()["foreign_datagrams"] == 1
         finally:
             await link.close()
             vehicle.close()
@@ -150,6 +152,8 @@ def test_frames_before_the_vehicle_spoke_do_not_pin_and_other_ids_do_not_set_sta
     async def run():
         link, port = await _link()
         gcs, vehicle = Peer(255, 190), Peer()
+        armed_seen = []
+        link.on_message.append(lambda m: armed_seen.append(link.vehicle.armed))
         try:
             gcs.send(port, gcs.heartbeat(True, OFFBOARD))  # not the vehicle's ids: no pin, dropped
             vehicle.send(port, vehicle.heartbeat(False, POSCTL, mav.MAV_STATE_ACTIVE))
@@ -160,7 +164,7 @@ def test_frames_before_the_vehicle_spoke_do_not_pin_and_other_ids_do_not_set_sta
             other_ids.send(port, other_ids.heartbeat(True, OFFBOARD))
             vehicle.send(port, vehicle.heartbeat(False, POSCTL, mav.MAV_STATE_CRITICAL))
             await _until(lambda: link.vehicle.system_status == mav.MAV_STATE_CRITICAL)
-            assert not link.vehicle.armed
+            assert not any(armed_seen)
             other_ids.close()
         finally:
             await link.close()
@@ -263,3 +267,26 @@ def test_link_trust_keys_are_validated(key, value, words):
         load_daemon_config(SITL, {key: value})
     text = str(exc.value)
     assert key in text and words in text and "sitl.yaml" in text, text
+
+
+def test_udpout_is_pinned_to_the_address_it_sends_to():
+    async def run():
+        vehicle, stranger = Peer(), Peer()
+        link = Link(f"udpout:127.0.0.1:{vehicle.sock.getsockname()[1]}")
+        armed_seen = []
+        link.on_message.append(lambda m: armed_seen.append(link.vehicle.armed))
+        await link.start()
+        try:
+            link.send_heartbeat()  # the vehicle learns our port from it, as PX4 does
+            (hb,) = [m for m in vehicle.pending() if m.get_type() == "HEARTBEAT"]
+            our_port = link.conn.port.getsockname()[1]
+            stranger.send(our_port, stranger.heartbeat(True, OFFBOARD))
+            vehicle.send(our_port, vehicle.heartbeat(False, POSCTL, mav.MAV_STATE_ACTIVE))
+            await _until(lambda: link.vehicle.system_status == mav.MAV_STATE_ACTIVE)
+            assert not any(armed_seen) and link.rx_stats()["foreign_datagrams"] == 1
+        finally:
+            await link.close()
+            vehicle.close()
+            stranger.close()
+
+    asyncio.run(run())

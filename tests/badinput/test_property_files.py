@@ -48,7 +48,8 @@ def _loads_or_refuses(family, path) -> None:
         load(family, path)
     except ConfigError as exc:
         msg = str(exc)
-        assert msg.startswith(f"{path}: ") or "configs/" in msg.split(":")[0], msg
+        # the file itself, or the file it names (the controller file of a daemon config) when that one is bad
+        assert exc.source and msg.startswith(f"{exc.source}: ") and (exc.source == str(path) or exc.source.endswith(".yaml")), msg
         assert "Traceback" not in msg
 
 

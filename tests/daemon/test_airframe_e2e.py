@@ -56,7 +56,7 @@ JUMP_MISSION_M = [0.5, 0.0, 0.0]
 FLIGHTS = {"vo_5ms": None, "vo_60ms": 0.060}
 
 #: simulated seconds per hold. A hold that introduces a steady disturbance lasts long enough for the
-#: x/y integrator (Ki = Xi / rho2 ~ 0.2 /s^2, bounded by the 45 deg phase-margin floor) to learn it:
+#: x/y integrator (Ki = Xi / rho2 ~ 0.5 /s^2 with the acceleration feedback, configs/vehicle.yaml) to learn it:
 #: the payload's tilt bias and the wind's 0.6 m/s^2; the transient is judged separately (peak error,
 #: time to re-settle within RMSE_MAX_M, TRANSIENT_HOLDS).
 HOLD_S = {"nominal": 15.0, "payload": 20.0, "payload+wind": 30.0, "jump": 15.0}
@@ -347,23 +347,20 @@ def test_hold_has_no_sustained_oscillation(flight, name):
     assert max(j["roll_amp_deg"], j["pitch_amp_deg"]) <= AMPLITUDE_MAX_DEG, (name, j)
 
 
-#: The jump hold is judged over a window with two 0.5 N gusts (seed 6) after a setpoint jump. Measured
-#: (README "Robust gains"): RMSE 7.2-9.5 cm, the error swinging about -5 / +10 cm with the gusts around a
-#: setpoint the integrator holds on average, never 2 s within 5 cm. That part of the error is the loop's
-#: gust rejection, set by its crossover, which the 45 deg phase-margin floor bounds to ~2 rad/s: on the
-#: linearised loop the gust RMSE is 0.100-0.116 m along the whole feasible frontier (scripts/tune_position.py),
-#: and PX4's own position gains, judged as flown (with MPC_XY_VEL_D_ACC on the measured acceleration: 42.9 deg at
-#: the floors, 33.9 without it), reach 0.069 m: not 5 cm either. Not reachable within the floors (issue 9's
-#: re-check, README "Robustness sweep": no gain point of the paper's law within 45 deg does it).
+#: The jump hold is judged over a window with two 0.5 N gusts (seed 6) after a setpoint jump. With the
+#: acceleration feedback (configs/vehicle.yaml: K_a 0.2, x/y Ki 0.48; README "Robustness sweep") its RMSE is
+#: 4.30 / 4.38 cm (vo_5ms / vo_60ms, 2026-12-16, run ending 22:58 UTC; it was 7.2-9.5 cm at Ki 0.17, 5.02-5.04 cm at Ki 0.40)
+#: and test_hold_rmse passes for it. What still fails is the stricter transient check: the gust peaks take the
+#: error to 6.3-6.5 cm, so it is first within 5 cm for 2 s without a break 11.3 s after the jump (both flights),
+#: not by 10 s, when the judged window begins.
 GUST_BOUND = pytest.mark.xfail(strict=True, reason=(
-    "gust-driven: two 0.5 N gusts in the jump hold's judged window give 7.2-9.5 cm RMSE (9.5 with the camera world 30 deg off) and no 2 s within 5 cm; "
-    "gust rejection is set by the crossover, bounded to ~2 rad/s by the 45 deg phase-margin floor (linearised "
-    "loop: 0.10-0.12 m gust RMSE on the whole feasible frontier; PX4's own gains, at 42.9 deg with their acceleration term, 0.069 m)"))
-HOLDS_GUSTED_JUMP = [pytest.param(n, marks=GUST_BOUND) if n == "jump" else n for n in HOLDS]
+    "gust-driven: two 0.5 N gusts around the jump hold's judged window; measured (K_a 0.2, Ki 0.48): re-settled "
+    "within 5 cm for 2 s only 11.3 s after the jump in both flights (needs <= 10 s), peak error in the window "
+    "6.3-6.5 cm, while the window's RMSE is 4.3-4.4 cm (test_hold_rmse passes)"))
 TRANSIENT_HOLDS_GUSTED_JUMP = [pytest.param(n, marks=GUST_BOUND) if n == "jump" else n for n in TRANSIENT_HOLDS]
 
 
-@pytest.mark.parametrize("name", HOLDS_GUSTED_JUMP)
+@pytest.mark.parametrize("name", HOLDS)
 def test_hold_rmse(flight, name):
     j = judge(flight, name)
     assert j["rmse_m"] <= RMSE_MAX_M, (name, j)

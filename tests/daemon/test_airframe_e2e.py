@@ -349,7 +349,7 @@ def test_hold_has_no_sustained_oscillation(flight, name):
 
 #: The jump hold is judged over a window with two 0.5 N gusts (seed 6) after a setpoint jump. With the
 #: acceleration feedback (configs/vehicle.yaml: K_a 0.2, x/y Ki 0.48; README "Robustness sweep") its RMSE is
-#: 4.30 / 4.38 cm (vo_5ms / vo_60ms, 2026-12-16, run ending 22:58 UTC; it was 7.2-9.5 cm at Ki 0.17, 5.02-5.04 cm at Ki 0.40)
+#: 4.30 / 4.38 cm (vo_5ms / vo_60ms, 2026-12-16, run ending 22:56 UTC; it was 7.2-9.5 cm at Ki 0.17, 5.02-5.04 cm at Ki 0.40)
 #: and test_hold_rmse passes for it. What still fails is the stricter transient check: the gust peaks take the
 #: error to 6.3-6.5 cm, so it is first within 5 cm for 2 s without a break 11.3 s after the jump (both flights),
 #: not by 10 s, when the judged window begins.

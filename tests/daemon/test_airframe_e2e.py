@@ -350,13 +350,16 @@ def test_hold_has_no_sustained_oscillation(flight, name):
 #: The jump hold is judged over a window with two 0.5 N gusts (seed 6) after a setpoint jump. With the
 #: acceleration feedback (configs/vehicle.yaml: K_a 0.2, x/y Ki 0.48; README "Robustness sweep") its RMSE is
 #: 4.30 / 4.38 cm (vo_5ms / vo_60ms, 2026-12-16, run ending 22:56 UTC; it was 7.2-9.5 cm at Ki 0.17, 5.02-5.04 cm at Ki 0.40)
-#: and test_hold_rmse passes for it. What still fails is the stricter transient check: the gust peaks take the
-#: error to 6.3-6.5 cm, so it is first within 5 cm for 2 s without a break 11.3 s after the jump (both flights),
-#: not by 10 s, when the judged window begins.
-GUST_BOUND = pytest.mark.xfail(strict=True, reason=(
-    "gust-driven: two 0.5 N gusts around the jump hold's judged window; measured (K_a 0.2, Ki 0.48): re-settled "
-    "within 5 cm for 2 s only 11.3 s after the jump in both flights (needs <= 10 s), peak error in the window "
-    "6.3-6.5 cm, while the window's RMSE is 4.3-4.4 cm (test_hold_rmse passes)"))
+#: and test_hold_rmse passes for it (4.35 / 4.34 cm in a second run, ending 23:34 UTC). What is not reliably met is
+#: the stricter transient check: the gust peaks take the error to 6.2-6.5 cm, and the first 2 s without a break
+#: within 5 cm came 11.3 / 11.3 s after the jump in the first run and 7.0 / 11.2 s in the second (the judged window
+#: begins at 10 s): it passes or fails with where a gust peak falls against the 5 cm band, so the mark is not
+#: strict (it reports xfail or xpass, never a pass) and says so.
+GUST_BOUND = pytest.mark.xfail(strict=False, reason=(
+    "gust-driven, flaky at the boundary: two 0.5 N gusts around the jump hold's judged window; measured (K_a 0.2, "
+    "Ki 0.48): re-settled within 5 cm for 2 s 11.3 / 11.3 s after the jump in one run and 7.0 / 11.2 s in another "
+    "(vo_5ms / vo_60ms; needs <= 10 s), peak error in the window 6.2-6.5 cm, while the window's RMSE is "
+    "4.3-4.4 cm (test_hold_rmse passes)"))
 TRANSIENT_HOLDS_GUSTED_JUMP = [pytest.param(n, marks=GUST_BOUND) if n == "jump" else n for n in TRANSIENT_HOLDS]
 
 

@@ -3,7 +3,9 @@ their outcomes allow, then counts the records each fault cost from the daemon's 
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import json
 import signal
 import sys
 import threading
@@ -153,6 +155,10 @@ def run_cases(only: list[str] | None = None, soak: bool = False, run_dir: pathli
     facts = {"date_utc": started.strftime("%Y-%m-%d %H:%M UTC"), "wall_s": round(time.monotonic() - t0, 1),
              "disk": rig.disk, "run_dir": str(run_dir), "notes": rig.notes,
              "proxy": facts_proxy}
+    with contextlib.suppress(OSError):  # the run's record, beside its logs
+        (run_dir / "results.json").write_text(json.dumps({"facts": facts, "summary": summary(results),
+                                                          "results": [r.public() for r in results]}, indent=1,
+                                                         default=str))
     return results, facts
 
 

@@ -24,7 +24,9 @@ from companion.benchmarks.faults.runner import run_cases, summary
 from companion.benchmarks.faults.table import BY_NAME, CASES
 from companion.procs import REPO
 
-pytestmark = pytest.mark.e2e
+# the module's one rig flies every case in the first test's fixture (~6 min): a hang guard, not a
+# speed requirement, above the suite's default pytest-timeout (420 s)
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(1800)]
 
 
 @pytest.fixture(scope="module")

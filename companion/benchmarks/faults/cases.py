@@ -9,6 +9,7 @@ takes off again when an earlier case ended the flight).
 from __future__ import annotations
 
 import configparser
+import contextlib
 import os
 import pathlib
 import shutil
@@ -131,9 +132,10 @@ def saturation(rig: Rig, name: str) -> Result:
         r.detail = f"{'wound up' if up > 0.6 else 'touched the ground'}: " + r.detail
     r.detail += (f"; payload {payload:.2f} kg ({SATURATION_OVERLOAD:.0%} of the thrust cap) at {anchor[2]:.1f} m: "
                  f"sank to {low:.2f} m, overshoot after the release {up:.2f} m")
-    if rig._try(rig.flying):
-        _setpoint(rig, -SATURATION_CLIMB_M)
-        wait_until(lambda: abs(rig.truth()["p_enu_m"][2] - z0) < 0.1, 30, "the descent", watch=rig.stack)
+    if rig._try(rig.flying):  # back down for the next case (not part of the judgement: never raises)
+        with contextlib.suppress(RuntimeError, TimeoutError, OSError):
+            _setpoint(rig, -SATURATION_CLIMB_M)
+            wait_until(lambda: abs(rig.truth()["p_enu_m"][2] - z0) < 0.3, 30, "the descent", watch=rig.stack)
     return r
 
 

@@ -22,6 +22,7 @@ import yaml
 from companion.benchmarks.faults.judge import FAILED_SAFE, NOT_SURVIVED, SURVIVED, Result, landed, watch
 from companion.benchmarks.faults.rig import DAEMON_CONFIG, Rig
 from companion.procs import REPO, free_tcp_port, free_udp_port, wait_until
+from companion.validate import load_yaml
 
 UNIT = REPO / "systemd/companion.service"
 
@@ -86,7 +87,7 @@ def saturating_payload_kg(mass_kg: float) -> float:
 
     from companion.benchmarks.faults.rig import SCENARIO
 
-    plant = dict(yaml.safe_load(SCENARIO.read_text()).get("plant") or {})
+    plant = dict(load_yaml(SCENARIO).get("plant") or {})
     plant.pop("model", None)
     pp = PlantParams(**plant)
     return pp.thrust_n_from_norm(THRUST_CAP_NORM) * SATURATION_OVERLOAD / pp.gravity_m_s2 - mass_kg
@@ -370,7 +371,7 @@ def vehicle_reboot(rig: Rig, name: str) -> Result:
 def _bad_gains(rig: Rig, name: str, edit: dict, key: str) -> Result:
     """A controller file with ``edit`` applied: `companion run` (on free ports, no vehicle: it must
     not get as far as the link) must refuse it with an error naming the file and ``key``, no traceback."""
-    raw = yaml.safe_load((REPO / "configs/vehicle.yaml").read_text())
+    raw = load_yaml(REPO / "configs/vehicle.yaml")
     for dotted, value in edit.items():
         *path, last = dotted.split(".")
         node = raw

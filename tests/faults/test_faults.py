@@ -41,7 +41,7 @@ def measured(tmp_path_factory):
 def _cases(soak: bool):
     for case in CASES:
         if case.soak == soak:
-            marks = [pytest.mark.xfail(strict=True, reason=case.xfail)] if case.xfail else []
+            marks = [pytest.mark.xfail(strict=case.xfail_strict, reason=case.xfail)] if case.xfail else []
             yield pytest.param(case.name, marks=marks, id=case.name)
 
 

@@ -102,13 +102,18 @@ def _setpoint(rig: Rig, dz_m: float) -> None:
         raise RuntimeError(f"setpoint upload refused: {r}")
 
 
+def _climb(rig: Rig, dz_m: float, z0: float) -> None:
+    """Climb (descend) ``dz_m`` in two setpoints, each inside the daemon's default ``upload.max_step_m`` (1 m)."""
+    for k in (1, 2):
+        _setpoint(rig, dz_m / 2)
+        wait_until(lambda: abs(rig.truth()["p_enu_m"][2] - z0 - k * dz_m / 2) < 0.1, 30, "the climb", watch=rig.stack)
+
+
 def saturation(rig: Rig, name: str) -> Result:
     """Thrust saturated for SATURATION_S (module constants): no wind-up (overshoot after the
     release), recovery to the hover point, never on the ground."""
     z0 = rig.settle()[2]
-    _setpoint(rig, SATURATION_CLIMB_M)
-    wait_until(lambda: abs(rig.truth()["p_enu_m"][2] - z0 - SATURATION_CLIMB_M) < 0.1, 30, "the climb",
-               watch=rig.stack)
+    _climb(rig, SATURATION_CLIMB_M, z0)
     anchor = rig.settle()
     m = rig.truth()
     payload = saturating_payload_kg(m["mass_kg"])
@@ -135,8 +140,8 @@ def saturation(rig: Rig, name: str) -> Result:
                  f"sank to {low:.2f} m, overshoot after the release {up:.2f} m")
     if rig._try(rig.flying):  # back down for the next case (not part of the judgement: never raises)
         with contextlib.suppress(RuntimeError, TimeoutError, OSError):
-            _setpoint(rig, -SATURATION_CLIMB_M)
-            wait_until(lambda: abs(rig.truth()["p_enu_m"][2] - z0) < 0.3, 30, "the descent", watch=rig.stack)
+            z_now = rig.truth()["p_enu_m"][2]
+            _climb(rig, z0 - z_now, z_now)
     return r
 
 

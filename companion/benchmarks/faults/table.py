@@ -24,6 +24,7 @@ class Case:
     expected: str
     run: Callable | None  # None: a result of the case named ``part_of``
     xfail: str | None = None
+    xfail_strict: bool = True  # False only where the outcome was seen to vary between runs (the reason says so)
     flight: bool = True  # needs the vehicle hovering under the daemon (else: runs wherever the last case left it)
     soak: bool = False
     part_of: str | None = None
@@ -46,10 +47,7 @@ CASES: tuple[Case, ...] = (
     # --- the vehicle's world and the companion's resources
     Case("actuator_saturation", "at 3 m, a payload 2 % past the thrust cap for 1.5 s (on over 3 s, off over 4 s)", SURVIVED,
          c.saturation),
-    Case("link_flood", "3 s of valid MAVLink frames from a stranger (up to 100k/s)", SURVIVED, c.flood,
-         xfail=("the link's read drain has no budget: while a stranger floods the daemon's port only ~60 % of "
-                "the 100 Hz loops run (missed deadlines); the recovery then also takes longer (issue 12 item 1: "
-                "read-drain budget)")),
+    Case("link_flood", "3 s of valid MAVLink frames from a stranger (up to 100k/s)", SURVIVED, c.flood),
     # --- the MAVLink link (both directions through the proxy)
     Case("link_silence_0.5s", "link silent both ways for 0.5 s", SURVIVED, c.proxy_fault("link", "silence", 0.5)),
     Case("link_loss_1pct", "1 % datagram loss both ways for 3 s", SURVIVED, c.proxy_fault("link", "loss", 3.0, p=0.01)),
@@ -65,22 +63,20 @@ CASES: tuple[Case, ...] = (
                 "(companion/daemon/link.py)")),
     # --- untrusted input and flight-ending faults (each may end a flight)
     Case("vo_spoof", "a second VIO sender for 2 s: 1 kHz, 3 ms newer than the camera, 1 mm further each", SURVIVED,
-         c.spoof,
-         xfail=("no sender check on the camera port: the spoofer's samples (newer stamps) are fused and the real "
-                "camera's rejected as 'capture time not increasing'; the vehicle is dragged 3 m (issue 12 item "
-                "1: the VO sender pinned)")),
+         c.spoof),
     Case("vo_jump_no_reset", "VIO jumps +1.0 m without a reset_counter change (stays)", SURVIVED,
          c.proxy_fault("vo", "offset", 0.05, offset_m=[1.0, 0.0, 0.0], reset=False, persist=True),
          xfail=("VoGate allows max_jump_m + max_speed_m_s * dt since the last ACCEPTED sample: after ~70 ms of "
                 "rejected samples a 1 m jump fits (0.3 + 10 * 0.07) and is taken as motion, so the vehicle flies "
                 "1 m to follow a VIO glitch (companion/daemon/vo_sources.py; issue 12 item 1: bounded jumps)")),
     Case("geofence_reference", "a setpoint 3 m outside the geofence uploaded in flight", SURVIVED,
-         c.geofence_reference,
-         xfail=("the daemon accepts a reference outside the geofence (upload limits are checked in the mission "
-                "client only): the vehicle flies to the fence and the geofence failsafe lands it there, 6 m from "
-                "where it was (issue 12 item 1: references checked in the daemon)")),
+         c.geofence_reference),
     Case("vo_dropout_3s", "no VIO datagrams for 3 s", FAILED_SAFE, c.proxy_fault("vo", "silence", 3.0)),
-    Case("link_silence_3s", "link silent both ways for 3 s", FAILED_SAFE, c.proxy_fault("link", "silence", 3.0)),
+    Case("link_silence_3s", "link silent both ways for 3 s", FAILED_SAFE, c.proxy_fault("link", "silence", 3.0),
+         xfail=("seen both ways: failed safe (landed, 22.5 s, faults branch alone) and, on the merged tree "
+                "(2026-12-16 23:53 UTC), 'recovered, but strayed 1.42 m (> 0.5 m) from its hover point': PX4's "
+                "offboard loss and the daemon's return after the silence not yet understood"),
+         xfail_strict=False),
     Case("daemon_sigterm", "SIGTERM to the daemon in flight", FAILED_SAFE, c.sigterm),
     Case("daemon_sigkill", "SIGKILL to the daemon in flight", FAILED_SAFE, c.sigkill),
     Case("daemon_restart", "the restart after the SIGKILL, by the unit's Restart=/RestartSec=", SURVIVED, None,
@@ -89,9 +85,7 @@ CASES: tuple[Case, ...] = (
          xfail=("the daemon sends SET_GPS_GLOBAL_ORIGIN once per run (link.vehicle.origin_set never resets): a "
                 "rebooted PX4 gets no origin, has no global position, and the daemon reports it ready "
                 "(companion/daemon/link.py)")),
-    Case("disk_full", "the recording disk full for 3 s (last: it may stop the recording)", SURVIVED, c.disk_full,
-         xfail=("after a write fails (ENOSPC) the recorder never writes again, not even when the space comes "
-                "back: every later loop record of the run is lost (issue 12 item 3: recording resumes)")),
+    Case("disk_full", "the recording disk full for 3 s (last: it may stop the recording)", SURVIVED, c.disk_full),
     # --- configuration
     Case("gains_out_of_range", "a controller file with lambda_x = -1.1", FAILED_SAFE, c.gains_out_of_range,
          flight=False),

@@ -75,15 +75,21 @@ def test_signed_stack_runs_and_third_parties_without_the_key_are_refused_and_cou
         wait_until(lambda: (sig := mock()["signing"])["unsigned_rejected"] >= 6 and sig["bad_signature"] >= 3, 60,
                    "the mock to refuse 3 unsigned and 3 forged frames", watch=stack)
         assert mock()["armed"] is False
-        # A stranger's HEARTBEAT as the vehicle (1/1, armed, OFFBOARD) straight at the daemon: unsigned, refused.
+        # A stranger's HEARTBEAT as the vehicle (1/1, armed, OFFBOARD) straight at the daemon from another
+        # port: refused, by the vehicle pin (companion.daemon.link_rx: dropped unparsed) before signing sees it.
         fake = m.MAVLink(None, srcSystem=1, srcComponent=1)
-        rejected = status()["link_rejected"]
+
+        def refused() -> int:
+            st = status()
+            return st["link_rejected"] + st["link_rx"]["foreign_datagrams"]
+
+        before = refused()
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.sendto(bytes(fake.heartbeat_encode(2, 12, 0x81 | 0x80, 6 << 16, 4).pack(fake)),
                      ("127.0.0.1", ports.daemon_link))
-        wait_until(lambda: status()["link_rejected"] > rejected, 60, "the daemon to refuse it", watch=stack)
+        wait_until(lambda: refused() > before, 60, "the daemon to refuse it", watch=stack)
         st = status()
-        assert st["armed"] is False and st["in_offboard"] is False and st["signing"]["unsigned_rejected"] >= 1
+        assert st["armed"] is False and st["in_offboard"] is False and st["signing"] is not None
     finally:
         stack.stop_all()
         gcs.close()

@@ -165,7 +165,7 @@ class FailsafeConfig:
     tilt_max_deg: float = setting(Num(5.0, 60.0, unit="deg"), 35.0)
     heartbeat_timeout_s: float = setting(Num(0.5, 30), 3.0)
     #: more than this share of the control deadlines of the last ``deadline_window_s`` missed -> deadline_action
-    deadline_miss_max_pct: float = setting(Num(1.0, 100.0, unit="%"), 25.0)
+    deadline_miss_max_pct: float = setting(Num(1.0, 100.0, unit="%"), 50.0)
     deadline_window_s: float = setting(Num(0.1, 10.0, unit="s"), 1.0)
     deadline_action: str = setting(ACTION, "land")
 

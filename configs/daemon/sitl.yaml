@@ -47,7 +47,7 @@ failsafe:
   thrust_max_norm: 0.9
   tilt_max_deg: 35
   heartbeat_timeout_s: 3
-  deadline_miss_max_pct: 25         # more than this % of the control deadlines missed ...
+  deadline_miss_max_pct: 50         # more than this % of the control deadlines missed ...
   deadline_window_s: 1.0             # ... over this window (CPU starvation) -> deadline_action
   deadline_action: land
 

@@ -88,7 +88,7 @@ def test_starvation_lands_within_the_window():
 
 
 def test_a_few_missed_deadlines_do_not_land():
-    # every 10th wake-up 15 ms late: ~9 % of the deadlines missed, under the 25 % default
+    # every 10th wake-up 15 ms late: ~9 % of the deadlines missed, under the 50 % default
     d, events, landed_at, _ = _run(lambda k: 15 if k % 10 == 9 else 0, loops=400)
     assert d.scheduler.stats.missed_deadlines > 20
     assert landed_at is None and "failsafe_deadline" not in events and d.mode == "engaged"
@@ -105,7 +105,7 @@ def test_deadline_failsafe_is_a_table_row_with_validated_keys():
     row = next(r for r in FAILSAFES if r.name == Failsafe.DEADLINE)
     assert row.action_key == "deadline_action" and row.check is not None
     cfg = load_daemon_config(SITL).failsafe
-    assert (cfg.deadline_miss_max_pct, cfg.deadline_window_s, cfg.deadline_action) == (25.0, 1.0, "land")
+    assert (cfg.deadline_miss_max_pct, cfg.deadline_window_s, cfg.deadline_action) == (50.0, 1.0, "land")
     for key, value, words in [("failsafe.deadline_miss_max_pct", 0, "[1.0, 100.0]"),
                               ("failsafe.deadline_window_s", 60, "[0.1, 10.0]"),
                               ("failsafe.deadline_action", "rtl", "land, none")]:

@@ -146,6 +146,14 @@ class Pilot:
         self.conn.close()
 
 
+def try_or_none(f):
+    """``f()``, or None when the process behind it is not answering (yet): for diagnostics and polls."""
+    try:
+        return f()
+    except (OSError, AssertionError):
+        return None
+
+
 def _try_status(mock: Mock, timeout_s: float = 60.0) -> dict:
     """Wait until the mock's control endpoint answers; a mock that exits meanwhile fails at once."""
     return procs.wait_until(lambda: _answers(lambda: mock.request({"cmd": "status"}, timeout_s=0.5)), timeout_s,

@@ -18,7 +18,7 @@ import threading
 
 import pytest
 
-from tests.daemon.harness import Daemon, Mock, Pilot, wait_for
+from tests.daemon.harness import Daemon, Mock, Pilot, wait_for, try_or_none
 
 pytestmark = pytest.mark.e2e
 
@@ -71,11 +71,11 @@ def test_land_wins_over_a_pending_engage_on_the_ground_and_in_the_air(tmp_path):
     mock = Mock(tmp_path, PARAMS)
     pilot = daemon = None
     try:
-        wait_for("mock up", lambda: _try(mock.status), 15)
+        wait_for("mock up", lambda: try_or_none(mock.status), 15)
         pilot = Pilot(mock)
         daemon = Daemon(tmp_path, mock, DAEMON_EXTRA)
         daemon.wait_socket()
-        diag = lambda: f"daemon: {_try(daemon.status)}\nmock: {_try(mock.status)}\n{daemon.proc.text()[-2500:]}"
+        diag = lambda: f"daemon: {try_or_none(daemon.status)}\nmock: {try_or_none(mock.status)}\n{daemon.proc.text()[-2500:]}"
         wait_for("VO fused, link up", lambda: (lambda s: s["vo_ok"] and s["vehicle_link_ok"])(daemon.status())
                  and mock.status()["estimate"]["xy_valid"], 30, diag=diag)
 
@@ -116,9 +116,3 @@ def test_land_wins_over_a_pending_engage_on_the_ground_and_in_the_air(tmp_path):
                 (part.proc.stop if hasattr(part, "proc") else part.close)()
         mock.proc.stop()
 
-
-def _try(f):
-    try:
-        return f()
-    except (OSError, AssertionError):
-        return None

@@ -25,7 +25,7 @@ import pytest
 
 from companion.frames import euler_from_quat
 from companion.daemon.recorder import read_mcap
-from tests.daemon.harness import Daemon, Mock, Pilot, mission_to_plant, rmse, truth_window, wait_for
+from tests.daemon.harness import Daemon, Mock, Pilot, mission_to_plant, rmse, truth_window, wait_for, try_or_none
 
 pytestmark = pytest.mark.e2e
 
@@ -46,7 +46,7 @@ def rig(tmp_path_factory):
     mock = Mock(tmp, PARAMS, config=tmp / "camera.yaml")
     pilot = daemon = None
     try:
-        wait_for("mock up", lambda: _try(mock.status), 15)
+        wait_for("mock up", lambda: try_or_none(mock.status), 15)
         pilot = Pilot(mock)
         daemon = Daemon(tmp, mock, DAEMON_EXTRA)
         daemon.wait_socket()
@@ -63,15 +63,9 @@ def rig(tmp_path_factory):
         mock.proc.stop()
 
 
-def _try(f):
-    try:
-        return f()
-    except (OSError, AssertionError):
-        return None
-
 
 def _diag(rig):
-    return lambda: (f"daemon: {_try(rig['daemon'].status)}\nmock: {_try(rig['mock'].status)}\n"
+    return lambda: (f"daemon: {try_or_none(rig['daemon'].status)}\nmock: {try_or_none(rig['mock'].status)}\n"
                     f"daemon log:\n{rig['daemon'].proc.text()[-2500:]}")
 
 

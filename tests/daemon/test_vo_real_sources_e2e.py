@@ -21,7 +21,7 @@ import pytest
 
 from companion.frames import euler_from_quat
 from companion.daemon.recorder import read_mcap
-from tests.daemon.harness import Daemon, Mock, free_udp_port, rmse, truth_window, wait_for
+from tests.daemon.harness import Daemon, Mock, free_udp_port, rmse, truth_window, wait_for, try_or_none
 
 pytestmark = pytest.mark.e2e
 
@@ -36,22 +36,16 @@ VIO_BOARD = """camera:
 """
 
 
-def _try(f):
-    try:
-        return f()
-    except (OSError, AssertionError):
-        return None
-
 
 def _diag(d, mock):
-    return lambda: f"daemon: {_try(d.status)}\nmock: {_try(mock.status)}\ndaemon log:\n{d.proc.text()[-2500:]}"
+    return lambda: f"daemon: {try_or_none(d.status)}\nmock: {try_or_none(mock.status)}\ndaemon log:\n{d.proc.text()[-2500:]}"
 
 
 def _rig(tmp, on_api: bool, extra_daemon: list[str], extra_mock: list[str] = ()):
     cfg = tmp / "vio_board.yaml"
     cfg.write_text(VIO_BOARD.format(on_api="true" if on_api else "false"))
     mock = Mock(tmp, PARAMS, config=cfg, extra=list(extra_mock))
-    wait_for("mock up", lambda: _try(mock.status), 15)
+    wait_for("mock up", lambda: try_or_none(mock.status), 15)
     d = Daemon(tmp, mock, DAEMON_EXTRA + extra_daemon)
     d.wait_socket()
     return mock, d

@@ -137,6 +137,10 @@ class VoConfig:
     reset_min_interval_s: float = setting(Num(0.0, 60.0, unit="s"), 1.0, key="gate.reset_min_interval_s")
     #: a (mapped) capture time more than this ahead of the arrival is rejected
     max_future_s: float = setting(Num(0.0, 0.1, unit="s"), 0.005, key="gate.max_future_s")
+    #: once a pose was rejected for a jump, the gate's allowance grows with at most this much time
+    jump_dt_max_s: float = setting(Num(0.005, 1.0, unit="s"), 0.05, key="gate.jump_dt_max_s")
+    #: on the ground, disarmed: poses that jumped are taken once they agree with each other this long
+    reacquire_after_s: float = setting(Num(0.1, 60.0, unit="s"), 1.0, key="gate.reacquire_after_s")
     #: the camera's address (HOST:PORT): datagrams from anyone else are counted and dropped; null = the first sender
     udp_sender: str | None = setting(PEER, None, key="udp.sender")
     #: a first-seen (not configured) camera pin moves to a new sender after this much silence, never in flight

@@ -269,14 +269,15 @@ class GateLimits:
     min_quality: int = 1
     reset_max_jump_m: float = default_of(VoConfig, "reset_max_jump_m")
     reset_min_interval_s: float = default_of(VoConfig, "reset_min_interval_s")
-    jump_dt_max_s: float = 0.05
-    reacquire_after_s: float = 1.0
+    jump_dt_max_s: float = default_of(VoConfig, "jump_dt_max_s")
+    reacquire_after_s: float = default_of(VoConfig, "reacquire_after_s")
 
     @staticmethod
     def of(cfg: VoConfig) -> "GateLimits":
         """The limits of a daemon config's ``vo.gate``."""
         return GateLimits(cfg.max_jump_m, cfg.max_speed_m_s, reset_max_jump_m=cfg.reset_max_jump_m,
-                          reset_min_interval_s=cfg.reset_min_interval_s)
+                          reset_min_interval_s=cfg.reset_min_interval_s, jump_dt_max_s=cfg.jump_dt_max_s,
+                          reacquire_after_s=cfg.reacquire_after_s)
 
 
 class VoGate:

@@ -31,7 +31,9 @@ vo:
   mount: {rpy_deg: [0, 0, 0], t_m: [0, 0, 0]}   # camera in the body frame (FLU)
   gate: {max_jump_m: 0.3, max_speed_m_s: 10,   # a jump without reset / any velocity beyond these: rejected
          reset_max_jump_m: 10, reset_min_interval_s: 1.0,   # a reset: at most this far, at most one per interval
-         max_future_s: 0.005}        # a capture time further ahead of the arrival: rejected
+         max_future_s: 0.005,        # a capture time further ahead of the arrival: rejected
+         jump_dt_max_s: 0.05,        # after a jump rejection the allowance grows with at most this much time
+         reacquire_after_s: 1.0}     # on the ground: jumped poses taken once they agree this long
 
 loop:
   rate_hz: 100

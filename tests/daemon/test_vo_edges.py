@@ -18,7 +18,7 @@ from companion import vo
 from companion.config import ConfigError
 from companion.daemon.app import Daemon
 from companion.daemon.config import load_daemon_config
-from companion.daemon.vo_sources import VoPose
+from companion.daemon.vo_sources import GateLimits, VoPose
 from companion.procs import free_udp_port
 from tests.daemon.offline import offline_daemon
 from tests.daemon.test_loop_config import SITL
@@ -236,6 +236,8 @@ def test_reset_over_mavlink_odometry_is_bounded_too():
     ("vo.gate.reset_max_jump_m", 0.0, "[0.1, 1000]"),
     ("vo.gate.reset_min_interval_s", -1, "[0.0, 60.0]"),
     ("vo.gate.max_future_s", 0.5, "[0.0, 0.1]"),
+    ("vo.gate.jump_dt_max_s", 0.0, "[0.005, 1.0]"),
+    ("vo.gate.reacquire_after_s", 0.0, "[0.1, 60.0]"),
     ("vo.udp.sender", "localhost", "HOST:PORT"),
     ("vo.udp.sender", "127.0.0.1:0", "HOST:PORT"),
     ("vo.udp.repin_after_s", 0.1, "[0.5, 3600]"),
@@ -251,3 +253,5 @@ def test_vo_trust_defaults():
     cfg = load_daemon_config(SITL).vo
     assert (cfg.udp_sender, cfg.reset_max_jump_m, cfg.reset_min_interval_s, cfg.max_future_s) == (None, 10.0, 1.0, 0.005)
     assert replace(cfg, udp_sender="127.0.0.1:14570").udp_sender == "127.0.0.1:14570"
+    lim = GateLimits.of(load_daemon_config(SITL, {"vo.gate.jump_dt_max_s": 0.02, "vo.gate.reacquire_after_s": 3}).vo)
+    assert (lim.jump_dt_max_s, lim.reacquire_after_s) == (0.02, 3.0)

@@ -17,6 +17,7 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.mavlink_datagram import parse_datagram
 from sitl_mock.config import MavlinkInstanceConfig
 
 # message name -> rate (Hz), from mavlink_main.cpp configure_streams_to_default
@@ -68,13 +69,11 @@ class MavlinkInstance(asyncio.DatagramProtocol):
         self.remote = addr
         self.heard = True
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            msgs, cut = parse_datagram(self.mav, data)
         except Exception:  # a malformed packet must never stop the vehicle
             self.rx_errors += 1
             return
-        if self.mav.buf_len():  # a frame cut short by the datagram's end: dropped and counted, as it never
-            self.rx_errors += 1  # continues in the next datagram (kept, it swallowed the next good frame)
-            self.mav.buf, self.mav.buf_index, self.mav.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        self.rx_errors += cut  # a frame cut short by the datagram's end: dropped (companion.mavlink_datagram)
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.rx_errors += 1

@@ -23,6 +23,7 @@ import time
 from pymavlink.dialects.v20 import common as m
 
 from companion import vo
+from companion.mavlink_datagram import parse_datagram
 from sitl_mock.camera import MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY, VioCamera, odometry_fields
 from sitl_mock.config import CameraConfig
 from sitl_mock.links import MavlinkInstance
@@ -39,7 +40,11 @@ class _VioPort(asyncio.DatagramProtocol):
         if not out.cfg.timesync:
             return
         mav = out.odo_mav
-        for msg in mav.parse_buffer(data) or []:
+        try:
+            msgs, _ = parse_datagram(mav, data)  # a cut frame dropped at the datagram's end
+        except Exception:  # a malformed request must never stop the camera
+            return
+        for msg in msgs:
             if msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
                 now_ns = out.camera.clock.now_us(int(time.monotonic() * 1e6), jitter=False) * 1000
                 out.odo_transport.sendto(mav.timesync_encode(now_ns, msg.ts1).pack(mav), addr)

@@ -29,6 +29,7 @@ from collections import deque
 from pymavlink import mavutil
 
 from companion.daemon.config import parse_host_port
+from companion.mavlink_datagram import parse_datagram
 from companion.daemon.counters import BoundedCounts, EventLimiter
 from companion.daemon.link_health import SeqLoss
 
@@ -83,10 +84,12 @@ class RxGuard:
                             f"{self.vehicle_addr[1]} ({self.stats.foreign_datagrams} dropped so far)")
             return []
         try:
-            msgs = self.conn.mav.parse_buffer(data) or []
+            msgs, cut = parse_datagram(self.conn.mav, data)
         except mavutil.mavlink.MAVError:
             self.stats.bad_frames += 1
             return []
+        if cut:  # a frame cut short by the datagram's end: dropped, so it cannot swallow the next datagram
+            self.stats.bad_frames += 1
         if self.vehicle_addr is None:
             if not any(m.get_type() != "BAD_DATA" and self._from_vehicle_ids(m) for m in msgs):
                 self.stats.unpinned_dropped += 1  # nobody's frames count until the vehicle has spoken

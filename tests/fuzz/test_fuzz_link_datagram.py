@@ -1,9 +1,9 @@
-"""What the MAVLink fuzz found at the daemon's link and left for the link's owner (strict xfail):
-a frame cut short by the end of its UDP datagram stays in pymavlink's buffer and swallows the
-start of the next datagram, so one damaged datagram also costs the next good frame (a HEARTBEAT
-here; a vehicle state update, a PARAM_VALUE). sitl_mock's links drop such a partial frame at the
-datagram's end and count it (sitl_mock/links.py, tests/fuzz/test_fuzz_mock.py); the daemon's
-Link reads through mavutil's ``recv_msg``, one datagram per call, appended to the same buffer.
+"""What the MAVLink fuzz found at the daemon's link: a frame cut short by the end of its UDP
+datagram stayed in pymavlink's buffer and swallowed the start of the next datagram, so one damaged
+datagram also cost the next good frame (a HEARTBEAT here; a vehicle state update, a PARAM_VALUE).
+The daemon's link, sitl_mock's links and its VIO port now drop such a partial frame at the
+datagram's end and count it (companion.mavlink_datagram.parse_datagram; tests/fuzz/test_fuzz_mock.py
+for the mock).
 """
 
 from __future__ import annotations
@@ -11,8 +11,6 @@ from __future__ import annotations
 import asyncio
 import os
 import socket
-
-import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -40,9 +38,6 @@ async def _heartbeat_after_a_cut_frame() -> tuple[float, int]:
         await link.close()
 
 
-@pytest.mark.xfail(strict=True, reason="daemon link keeps a partial frame across UDP datagrams (pymavlink's stream "
-                                       "buffer via mavutil.recv_msg): the next datagram's HEARTBEAT is lost; fix belongs "
-                                       "to the link's receive side (drop and count the partial frame at a datagram's end)")
 def test_a_cut_datagram_does_not_cost_the_next_good_frame():
     heartbeat_t_s, errors = asyncio.run(_heartbeat_after_a_cut_frame())
     assert heartbeat_t_s != float("-inf"), "the whole HEARTBEAT after the cut datagram was not decoded"

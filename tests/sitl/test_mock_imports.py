@@ -5,7 +5,7 @@
   the I/O is in the shell (vehicle, mavlink_rx, links, telemetry, control_endpoint, vio_link, truth,
   sign_control);
 - of the companion the mock uses only what both ends share: frames, the VIO datagram, the
-  TIMESYNC filter, MAVLink 2 signing (companion.signing), and the paper's controller for the optional attitude inner loop; never the
+  TIMESYNC filter, MAVLink 2 signing (companion.signing), UDP framing (companion.mavlink_datagram), and the paper's controller for the optional attitude inner loop; never the
   flight path's logic it is there to test, nor mavsdk (clients drive the mock);
 - sitl_mock/world/ (the world `companion sim` also runs) imports nothing of the MAVLink shell.
 """
@@ -25,7 +25,9 @@ SHELL = ("vehicle", "mavlink_rx", "links", "telemetry", "control_endpoint", "vio
 IO = ("asyncio", "socket", "selectors", "time", "json", "yaml", "pymavlink", "mcap", "os", "sys", "pathlib",
       "subprocess", "signal", "threading")
 COMPANION_SHARED = ("companion.frames", "companion.vo", "companion.daemon.vo_clock", "companion.control",
-                    "companion.config", "companion.validate", "companion.signing")  # signing: the MAVLink 2 rule both ends check
+                    "companion.config", "companion.validate", "companion.signing",  # signing: the MAVLink 2 rule both ends check
+                    "companion.mavlink_datagram")  # MAVLink over UDP: whole frames per datagram, both ends
+
 #: ``sitl_mock.bench`` times the mock as a process: it starts it with the project's process tooling.
 TOOLING = {"bench.py": ("companion.procs", "companion.local_stack")}
 

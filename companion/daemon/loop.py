@@ -18,6 +18,7 @@ latest value is the only one there is: nothing queues, nothing goes stale.
 from __future__ import annotations
 
 import asyncio
+import inspect
 import math
 import sys
 import time
@@ -140,7 +141,10 @@ class FixedRateScheduler:
     On the real clock (``time.monotonic_ns`` and no ``sleep`` given) the loop wakes on the
     deadline itself with sub-millisecond resolution and without spinning: ``wake`` ``"timerfd"``
     (default) or ``"thread"`` (companion.daemon.wakeup; ``wake_kind`` says which is in use and
-    ``wake_fallback`` why, if not the one asked for). ``"sleep"``, or an injected clock, uses
+    ``wake_fallback`` why, if not the one asked for). On the timerfd a sync ``step`` runs straight
+    from the event loop's selector when the timer's expiry is seen (`_TimerRun`: no future, no task
+    resume in between; ``direct`` False when the loop's selector could not be hooked and the fd's
+    reader callback runs it). ``"sleep"``, or an injected clock, uses
     ``asyncio.sleep``, whose timer wakes up to 1 ms late (epoll's timeout is whole milliseconds):
     there ``spin_s`` before the deadline the loop yields (``sleep(0)``: other callbacks such as
     VO datagrams still run) until it. ``step`` may be sync or async; ``period_s`` is the measured
@@ -165,12 +169,18 @@ class FixedRateScheduler:
         self.wake = wake if sleep is None and clock_ns is time.monotonic_ns else "sleep"
         self.sleep = asyncio.sleep if sleep is None else sleep
         self.wake_kind, self.wake_fallback = self.wake, ""  # what `run` uses (set when it starts)
+        self.direct_wake = False  # timerfd: the step runs straight from the selector (`_TimerRun`)
         self.spin_ns = int(spin_s * 1e9)
         self.stats = SchedulerStats()
         self._stop = False
+        self._on_stop = None  # set by a running _TimerRun
 
     def stop(self) -> None:
+        """No step starts after this (on the timerfd, `run` returns at once; otherwise at the next
+        wake-up, after which ``sleep``/``thread`` still run that one step)."""
         self._stop = True
+        if self._on_stop is not None:
+            self._on_stop()
 
     async def run(self, max_loops: int | None = None) -> None:
         waiter = make_waiter(self.wake, self.clock_ns)
@@ -179,7 +189,10 @@ class FixedRateScheduler:
             print(f"companion: loop wake-up {self.wake!r} not available ({waiter.fallback}); using "
                   f"{waiter.kind!r}", file=sys.stderr, flush=True)
         try:
-            await self._run(waiter, max_loops)
+            if waiter.kind == "timerfd" and not inspect.iscoroutinefunction(self.step):
+                await _TimerRun(self, waiter, max_loops).wait()
+            else:
+                await self._run(waiter, max_loops)
         finally:
             waiter.close()
 
@@ -217,3 +230,104 @@ class FixedRateScheduler:
                 skip = (end - next_deadline) // self.period_ns + 1
                 self.stats.missed_deadlines += int(skip)
                 k += int(skip)
+
+
+class _TimerRun:
+    """`FixedRateScheduler.run` on the timerfd with a sync step: the same absolute deadlines,
+    lateness, overrun and skip accounting as `FixedRateScheduler._run`, driven by the timer's
+    expiry (`companion.daemon.wakeup.TimerfdWaiter.attach`) instead of a task awaiting it. ``spin_s``:
+    the timer fires that much early and the rest is yielded through the loop (``call_soon``)
+    until the deadline. A step returning a coroutine is run as a task; the next deadline is armed
+    when it ends. An exception in the step ends `wait` with it."""
+
+    def __init__(self, sched: FixedRateScheduler, waiter, max_loops: int | None) -> None:
+        self.s, self.w, self.max_loops = sched, waiter, max_loops
+        self.loop = asyncio.get_running_loop()
+        self.done = self.loop.create_future()
+        self.t0 = sched.clock_ns()
+        self.k = 0
+        self.seq = 0
+        self.last_ns = self.t0 - sched.period_ns
+        self.deadline = self.t0
+        self.busy = False
+
+    async def wait(self) -> None:
+        s = self.s
+        s.direct_wake = self.w.attach(self.loop, self.fire)
+        s._on_stop = self.finish
+        try:
+            if s._stop or (self.max_loops is not None and self.max_loops <= 0):
+                self.finish()
+            else:
+                self._arm()
+            await self.done
+        finally:
+            s._on_stop = None
+            self.w.detach()
+
+    def finish(self, exc: BaseException | None = None) -> None:
+        if not self.done.done():
+            self.w.disarm()
+            if exc is None:
+                self.done.set_result(None)
+            else:
+                self.done.set_exception(exc)
+
+    def _arm(self) -> None:
+        self.deadline = self.t0 + self.k * self.s.period_ns
+        self.w.arm(self.deadline - self.s.spin_ns)
+
+    def fire(self) -> None:
+        if self.busy or self.done.done():
+            return
+        s = self.s
+        try:
+            now = s.clock_ns()
+            if now < self.deadline:
+                if self.s.spin_ns:  # spin_s early: yield through the loop until the deadline
+                    self.w.disarm()
+                    self.loop.call_soon(self.fire)
+                else:  # (never seen: the timer expires at the deadline) wait for it again, not spinning
+                    self.w.arm(self.deadline)
+                return
+            lateness = now - self.deadline
+            if lateness > s.stats.max_lateness_ns:
+                s.stats.max_lateness_ns = lateness
+            period_s = (now - self.last_ns) * 1e-9
+            self.last_ns = now
+            self.busy = True
+            r = s.step(self.seq, self.deadline, period_s)
+            if asyncio.iscoroutine(r):
+                self.loop.create_task(r).add_done_callback(self._stepped)
+                return
+            self._next()
+        except Exception as exc:  # noqa: BLE001 - ends run() with it, as the awaiting path does
+            self.finish(exc)
+
+    def _stepped(self, task: asyncio.Task) -> None:
+        exc = None if task.cancelled() else task.exception()
+        if task.cancelled() or exc is not None:
+            self.finish(exc or asyncio.CancelledError())
+            return
+        try:
+            self._next()
+        except Exception as exc:  # noqa: BLE001
+            self.finish(exc)
+
+    def _next(self) -> None:
+        s = self.s
+        self.busy = False
+        self.seq += 1
+        s.stats.loops += 1
+        self.k += 1
+        end = s.clock_ns()
+        next_deadline = self.t0 + self.k * s.period_ns
+        if end > next_deadline:
+            s.stats.overruns += 1
+            skip = (end - next_deadline) // s.period_ns + 1
+            s.stats.missed_deadlines += int(skip)
+            self.k += int(skip)
+        if s._stop or (self.max_loops is not None and self.seq >= self.max_loops):
+            self.finish()
+        else:
+            self._arm()

@@ -5,8 +5,14 @@ Two ways around it, both on the kernel's high-resolution timers (Python 3.11 has
 ``os.timerfd_*``, so both go through ctypes to the C library):
 
 - ``timerfd`` (the default): a timerfd on CLOCK_MONOTONIC armed with ``TFD_TIMER_ABSTIME`` for the
-  deadline; the event loop watches the fd (``add_reader``), so the kernel's timer wakes epoll
-  itself and other callbacks (VO datagrams) keep running while the loop waits;
+  deadline, registered with the event loop's selector, so the kernel's timer wakes epoll itself
+  and other callbacks (VO datagrams) keep running while the loop waits. The step runs where the
+  expiry is first seen: `TimerfdWaiter.attach` wraps the loop selector's ``select`` so that the
+  fire callback runs as soon as epoll returns with the timerfd ready, before asyncio dispatches
+  the other ready events (each hop after the wake-up costs tens of microseconds of cold Python
+  on this machine: README "Speed"); where the loop has no such selector, the fd's reader
+  callback runs it (one loop hop later). Re-arming (``timerfd_settime``) clears the expiry, so
+  the fd needs no read. `TimerfdWaiter.wait_until` is the awaitable form (for async steps);
 - ``thread``: a dedicated thread sleeps in ``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)``
   (ctypes releases the GIL) and hands the deadline to the loop with ``call_soon_threadsafe``
   (one more thread wake-up and the loop's self-pipe on the way);
@@ -14,7 +20,9 @@ Two ways around it, both on the kernel's high-resolution timers (Python 3.11 has
 
 `make_waiter` returns the requested kind or, where it is not available (not Linux, no libc
 symbol), the next one down, saying why in ``Waiter.fallback``. ``companion bench loop`` measures
-all three side by side (README "Speed").
+all three side by side (README "Speed"). Timer slack: a SCHED_OTHER thread's timers may fire up
+to its slack late (50 us by default); `set_timer_slack` sets it to 1 ns (SCHED_FIFO threads have
+none: the kernel ignores it for them).
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ import asyncio
 import ctypes
 import ctypes.util
 import os
+import selectors
 import threading
 
 CLOCK_MONOTONIC = 1
@@ -30,6 +39,17 @@ TIMER_ABSTIME = 1  # also TFD_TIMER_ABSTIME
 TFD_NONBLOCK = os.O_NONBLOCK
 TFD_CLOEXEC = os.O_CLOEXEC
 KINDS = ("timerfd", "thread", "sleep")
+PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack(ns: int = 1) -> bool:
+    """``prctl(PR_SET_TIMERSLACK, ns)`` for the calling thread (and the threads it starts): a
+    non-real-time thread's timers then fire within ``ns`` of their expiry instead of within the
+    default 50 us. True if it was set."""
+    try:
+        return _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 class _Timespec(ctypes.Structure):
@@ -84,7 +104,42 @@ class TimerfdWaiter:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._fut: asyncio.Future | None = None
 
-    def _fired(self) -> None:
+        self._fire = None  # attach(): the callback the expiry runs
+        self._unhook = None
+
+    def arm(self, deadline_ns: int) -> None:
+        """Expire at ``deadline_ns`` (CLOCK_MONOTONIC, absolute; one in the past expires at once);
+        clears an expiry not yet seen."""
+        self._spec.it_value = _ts(max(deadline_ns, 1))
+        if self._settime(self.fd, TIMER_ABSTIME, ctypes.byref(self._spec), None) != 0:
+            raise OSError(ctypes.get_errno(), f"timerfd_settime: {os.strerror(ctypes.get_errno())}")
+
+    def disarm(self) -> None:
+        """Stop the timer and clear an expiry not yet seen (the fd is no longer readable)."""
+        self._spec.it_value = _Timespec(0, 0)
+        self._settime(self.fd, TIMER_ABSTIME, ctypes.byref(self._spec), None)
+
+    def attach(self, loop: asyncio.AbstractEventLoop, fire) -> bool:
+        """Run ``fire()`` (no arguments, never raising) on each expiry of the armed timer, in
+        ``loop``'s thread; ``fire`` must `arm` or `disarm` before it returns (that clears the
+        expiry). True if it runs straight from the selector (module docstring), False if from the
+        fd's reader callback."""
+        self._use(loop, self._readable)
+        self._fire = fire
+        self._unhook = _hook_select(loop, self.fd, fire)
+        return self._unhook is not None
+
+    def detach(self) -> None:
+        if self._unhook is not None:
+            self._unhook()
+            self._unhook = None
+        self._fire = None
+        self.disarm()
+
+    def _readable(self) -> None:
+        if self._fire is not None:
+            self._fire()
+            return
         try:
             os.read(self.fd, 8)
         except BlockingIOError:
@@ -92,26 +147,30 @@ class TimerfdWaiter:
         if self._fut is not None and not self._fut.done():
             self._fut.set_result(None)
 
-    async def wait_until(self, deadline_ns: int) -> None:
-        loop = asyncio.get_running_loop()
+    def _use(self, loop: asyncio.AbstractEventLoop, callback) -> None:
         if self._loop is not loop:
             if self._loop is not None:
                 try:
                     self._loop.remove_reader(self.fd)
                 except (RuntimeError, ValueError):  # the previous loop is closed
                     pass
-            loop.add_reader(self.fd, self._fired)
+            loop.add_reader(self.fd, callback)
             self._loop = loop
-        self._spec.it_value = _ts(max(deadline_ns, 1))
+
+    async def wait_until(self, deadline_ns: int) -> None:
+        loop = asyncio.get_running_loop()
+        self._use(loop, self._readable)
         self._fut = loop.create_future()
-        if self._settime(self.fd, TIMER_ABSTIME, ctypes.byref(self._spec), None) != 0:
-            raise OSError(ctypes.get_errno(), f"timerfd_settime: {os.strerror(ctypes.get_errno())}")
+        self.arm(deadline_ns)
         try:
             await self._fut
         finally:
             self._fut = None
 
     def close(self) -> None:
+        if self._unhook is not None:
+            self._unhook()
+            self._unhook = None
         if self._loop is not None and not self._loop.is_closed():
             self._loop.remove_reader(self.fd)
         self._loop = None
@@ -164,6 +223,34 @@ class ThreadWaiter:
         with self._cv:
             self._closed = True
             self._cv.notify()
+
+
+def _hook_select(loop, fd: int, fire):
+    """Wrap ``loop``'s selector ``select`` (a `selectors.BaseSelector`, as asyncio's
+    SelectorEventLoop has) so that ``fire()`` runs when it returns with ``fd`` ready, and that
+    event is not dispatched again; returns the undo, or None where the loop has no such selector
+    (then the fd's reader callback runs ``fire``). One hook per selector."""
+    sel = getattr(loop, "_selector", None)
+    if not isinstance(sel, selectors.BaseSelector) or "select" in vars(sel):
+        return None
+    inner = sel.select
+
+    def select(timeout=None):
+        ready = inner(timeout)
+        for i, (key, _events) in enumerate(ready):
+            if key.fd == fd:
+                del ready[i]
+                fire()
+                break
+        return ready
+
+    sel.select = select
+
+    def undo() -> None:
+        if vars(sel).get("select") is select:
+            del sel.select
+
+    return undo
 
 
 def _set(fut: asyncio.Future) -> None:

@@ -41,3 +41,100 @@ def test_injected_clock_uses_sleep_and_unknown_wake_is_refused():
     w = make_waiter("timerfd", time.monotonic_ns)
     assert w.kind == "timerfd"
     w.close()
+
+
+def _grid_ok(seen, period):
+    d0 = seen[0][1]
+    return all((d - d0) % period == 0 for _, d, _ in seen) and all(now >= d for _, d, now in seen)
+
+
+@pytest.mark.parametrize("spin_s", [0.0, 0.001])
+@pytest.mark.parametrize("kind", ["sync", "async", "sync returning a coroutine"])
+def test_timerfd_runs_sync_steps_from_the_selector_and_async_ones_too(kind, spin_s):
+    """A sync step runs straight from the loop's selector (``direct_wake``); an async step, or a
+    sync one returning a coroutine, still gets the grid, the skips and never-early (with the
+    yield-spin too)."""
+    seen = []
+
+    def record(seq, deadline_ns):
+        seen.append((seq, deadline_ns, time.monotonic_ns()))
+        if seq == 3:
+            time.sleep(0.011)  # overrun at 250 Hz: deadlines skipped
+
+    async def co(seq, deadline_ns):
+        record(seq, deadline_ns)
+        await asyncio.sleep(0)
+
+    if kind == "sync":
+        def step(seq, deadline_ns, period_s):
+            record(seq, deadline_ns)
+    elif kind == "async":
+        async def step(seq, deadline_ns, period_s):
+            await co(seq, deadline_ns)
+    else:
+        def step(seq, deadline_ns, period_s):
+            return co(seq, deadline_ns)
+
+    sched = FixedRateScheduler(250.0, step, spin_s=spin_s)
+    asyncio.run(sched.run(max_loops=8))
+    assert sched.wake_kind == "timerfd" and sched.direct_wake == (kind != "async")
+    assert [s for s, _, _ in seen] == list(range(8)) and _grid_ok(seen, sched.period_ns)
+    steps = [(b[1] - a[1]) // sched.period_ns for a, b in zip(seen, seen[1:])]
+    assert steps[3] >= 3 and sum(s - 1 for s in steps) == sched.stats.missed_deadlines
+
+
+def test_two_timerfd_schedulers_on_one_loop_the_second_by_its_reader_callback():
+    """One selector hook per loop: a second scheduler on the same loop runs its step from the
+    fd's reader callback (``direct_wake`` False); both keep their grids and never wake early."""
+    seen = {"a": [], "b": []}
+
+    def stepper(name):
+        def step(seq, deadline_ns, period_s):
+            seen[name].append((seq, deadline_ns, time.monotonic_ns()))
+        return step
+
+    a, b = FixedRateScheduler(250.0, stepper("a")), FixedRateScheduler(100.0, stepper("b"))
+
+    async def both():
+        ta = asyncio.create_task(a.run(max_loops=20))
+        await asyncio.sleep(0)  # a hooks the selector first
+        await asyncio.gather(ta, b.run(max_loops=8))
+
+    asyncio.run(both())
+    assert a.direct_wake and not b.direct_wake
+    assert len(seen["a"]) == 20 and len(seen["b"]) == 8
+    assert _grid_ok(seen["a"], a.period_ns) and _grid_ok(seen["b"], b.period_ns)
+
+
+def test_stop_ends_the_run_without_another_step_and_a_step_error_ends_it_with_the_error():
+    seen = []
+
+    def step(seq, deadline_ns, period_s):
+        seen.append(seq)
+        if seq == 2:
+            sched.stop()  # from inside the step: this one finishes, no other starts
+
+    sched = FixedRateScheduler(250.0, step)
+    asyncio.run(sched.run())
+    assert seen == [0, 1, 2] and sched.stats.loops == 3
+
+    waiting = FixedRateScheduler(20.0, lambda *a: seen.append("late"))
+
+    async def stop_while_waiting():
+        task = asyncio.create_task(waiting.run())
+        await asyncio.sleep(0.07)  # after the first step (at t0), in the 50 ms wait for the second... or third
+        n = waiting.stats.loops
+        waiting.stop()
+        await task  # returns at once: no step for the pending deadline
+        return n
+
+    seen.clear()
+    n = asyncio.run(stop_while_waiting())
+    assert seen == ["late"] * n and waiting.stats.loops == n >= 1
+
+    def boom(seq, deadline_ns, period_s):
+        if seq == 1:
+            raise RuntimeError("step failed")
+
+    with pytest.raises(RuntimeError, match="step failed"):
+        asyncio.run(FixedRateScheduler(250.0, boom).run(max_loops=5))

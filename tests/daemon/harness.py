@@ -99,6 +99,68 @@ class Daemon:
                          interval_s=0.2, diag=lambda: self.proc.text()[-3000:])
 
 
+#: Hang guard for one answer of either control endpoint (wall seconds). A poll is a read: one that
+#: goes unanswered is asked again until this passes (the process alive); a command (engage, payload,
+#: wind, upload, land: not repeatable) is sent once and waits this long for its answer. Before,
+#: test_airframe_e2e's fixture gave each of a flight's ~4000 requests 2 s (mock) or 5 s (daemon) and
+#: no second try: one late answer on a loaded machine was enough to end the flight mid-mission with
+#: the daemon engaged (as its vo_60ms flight once ended: "engaged -> landing: daemon stopping").
+ANSWER_GUARD_S = 60.0
+
+
+class Endpoints:
+    """The fixture's requests to the mock's and the daemon's control endpoints (`ANSWER_GUARD_S`),
+    with the slowest answer and the unanswered tries of each kind (printed with the flight's table)."""
+
+    def __init__(self, mock: Mock, daemon: Daemon | None = None) -> None:
+        self.mock, self.daemon = mock, daemon
+        self.slowest_s: dict[str, float] = {}
+        self.retries: dict[str, int] = {}
+
+    def _note(self, kind: str, t0: float) -> None:
+        self.slowest_s[kind] = max(self.slowest_s.get(kind, 0.0), time.monotonic() - t0)
+
+    def _read(self, kind: str, part, ask) -> dict:
+        t0 = time.monotonic()
+        while True:
+            if not part.proc.alive():
+                raise AssertionError(f"{kind}: the process exited:\n{part.proc.text()[-3000:]}")
+            try:
+                r = ask()
+                self._note(kind, t0)
+                return r
+            except (OSError, ValueError) as exc:  # unanswered (timeout, refused) or a cut answer
+                self.retries[kind] = self.retries.get(kind, 0) + 1
+                if time.monotonic() - t0 > ANSWER_GUARD_S:
+                    raise AssertionError(f"{kind}: no answer for {ANSWER_GUARD_S:g} s ({type(exc).__name__}: {exc}); "
+                                         f"log:\n{part.proc.text()[-3000:]}") from exc
+                time.sleep(0.1)
+
+    def mock_status(self) -> dict:
+        return self._read("mock status", self.mock, lambda: self.mock.request({"cmd": "status"}))
+
+    def daemon_status(self) -> dict:
+        r = self._read("daemon status", self.daemon, lambda: self.daemon.request({"cmd": "status"}))
+        assert r["ok"], r
+        return r["status"]
+
+    def mock_command(self, req: dict) -> dict:
+        t0 = time.monotonic()
+        r = self.mock.request(req, timeout_s=ANSWER_GUARD_S)
+        self._note(f"mock {req['cmd']}", t0)
+        return r
+
+    def daemon_command(self, req: dict) -> dict:
+        t0 = time.monotonic()
+        r = self.daemon.request(req, timeout_s=ANSWER_GUARD_S)
+        self._note(f"daemon {req['cmd']}", t0)
+        return r
+
+    def summary(self) -> str:
+        return ", ".join(f"{k} {v:.2f} s" + (f" ({self.retries[k]} unanswered)" if self.retries.get(k) else "")
+                         for k, v in sorted(self.slowest_s.items()))
+
+
 def _answers(request) -> dict | None:
     """``request()``, or None while there is nobody to answer (refused, silent, half-started)."""
     try:

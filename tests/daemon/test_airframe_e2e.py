@@ -15,7 +15,10 @@ behind; the fixture prints the numbers (run with -s to see the table). Each flig
 real time.
 
 Waits are on events (the daemon's and the mock's state), bounded in the vehicle's simulated time,
-never by the wall clock.
+never by the wall clock; a control-endpoint answer has only a generous hang guard
+(harness.ANSWER_GUARD_S; polls are asked again meanwhile), and the slowest answers are printed
+with the table. A daemon failsafe at the end of a hold lands the flight (judged, and
+test_the_flight_is_what_it_claims fails saying why) instead of erroring the fixture.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ import yaml
 
 from companion.frames import euler_from_quat
 from sitl_mock.truth import read_truth
-from tests.daemon.harness import ROOT, Daemon, Mock, mission_to_plant
+from tests.daemon.harness import ROOT, Daemon, Endpoints, Mock, mission_to_plant
 
 pytestmark = pytest.mark.e2e
 
@@ -87,21 +90,22 @@ class Flight:
     landed: dict = None
     daemon_final: dict = None
     log_tail: str = ""
+    answers: str = ""  # the slowest answer of each control-endpoint request kind (`Endpoints.summary`)
 
 
-def _until(mock: Mock, daemon: Daemon, what: str, pred, sim_limit_s: float, period_s: float = 0.1) -> dict:
+def _until(ep: Endpoints, what: str, pred, sim_limit_s: float, period_s: float = 0.1) -> dict:
     """Poll until ``pred(mock_status)`` holds; fail if simulated time passes ``sim_limit_s`` first or
-    a process exits. (A stalled mock fails in Mock.status: its control endpoint stops answering.)"""
+    a process exits. (A stalled mock fails in `Endpoints`: its control endpoint stops answering.)"""
     while True:
-        for name, part in (("mock", mock), ("daemon", daemon)):
+        for name, part in (("mock", ep.mock), ("daemon", ep.daemon)):
             if not part.proc.alive():
                 raise AssertionError(f"{name} exited while waiting for {what}:\n{part.proc.text()[-3000:]}")
-        st = mock.status()
+        st = ep.mock_status()
         if pred(st):
             return st
         if st["t_s"] > sim_limit_s:
             raise AssertionError(f"{what}: not by simulated t = {sim_limit_s:.1f} s (now {st['t_s']:.1f} s)\n"
-                                 f"mock: {st}\ndaemon: {daemon.status()}\n{daemon.proc.text()[-2500:]}")
+                                 f"mock: {st}\ndaemon: {ep.daemon_status()}\n{ep.daemon.proc.text()[-2500:]}")
         time.sleep(period_s)
 
 
@@ -112,7 +116,7 @@ def _daemon_up(daemon: Daemon) -> None:
         try:
             daemon.status()
             return
-        except OSError:
+        except (OSError, ValueError):
             time.sleep(0.2)
 
 
@@ -150,30 +154,31 @@ def flight(request, tmp_path_factory) -> Flight:
         p0 = np.array(st0["p_enu_m"])
         yaw0 = float(euler_from_quat(st0["q_enu_flu"])[2]) + math.radians(st0["camera"]["frame_yaw_deg"])
         daemon = Daemon(tmp, mock, DAEMON_EXTRA)
+        ep = Endpoints(mock, daemon)
         _daemon_up(daemon)
         # VO forwarded and fused, origin set: the daemon can engage
-        _until(mock, daemon, "VO fused, origin set",
-               lambda s: s["estimate"]["ev_fusing"] and s["estimate"]["global_valid"] and daemon.status()["vo_ok"],
+        _until(ep, "VO fused, origin set",
+               lambda s: s["estimate"]["ev_fusing"] and s["estimate"]["global_valid"] and ep.daemon_status()["vo_ok"],
                st0["t_s"] + 60.0)
         # the camera stamps on its own clock: engage only once the daemon's mapping has converged
-        _until(mock, daemon, "VO clock mapping converged", lambda s: daemon.status()["vo_clock"]["converged"],
-               mock.status()["t_s"] + 30.0)
+        _until(ep, "VO clock mapping converged", lambda s: ep.daemon_status()["vo_clock"]["converged"],
+               ep.mock_status()["t_s"] + 30.0)
 
-        r = daemon.request({"cmd": "engage", "takeoff": {"altitude_m": ALT_M, "ramp_s": 3.0}})
+        r = ep.daemon_command({"cmd": "engage", "takeoff": {"altitude_m": ALT_M, "ramp_s": 3.0}})
         assert r["ok"], r
-        t = mock.status()["t_s"]
-        st = _until(mock, daemon, "take-off done",
-                    lambda s: (lambda d: d["mode"] == "engaged" and d["takeoff"] is None)(daemon.status()), t + 30.0)
-        ref = daemon.status()["ref_p_enu_m"]
+        t = ep.mock_status()["t_s"]
+        st = _until(ep, "take-off done",
+                    lambda s: (lambda d: d["mode"] == "engaged" and d["takeoff"] is None)(ep.daemon_status()), t + 30.0)
+        ref = ep.daemon_status()["ref_p_enu_m"]
         holds = [Hold("nominal", st["t_s"], np.array(ref))]
 
         def hold(h: Hold) -> None:
             h.target_plant_m = mission_to_plant(h.target_mission_m, p0, yaw0)
-            engaged = lambda: daemon.status()["mode"] == "engaged"  # noqa: E731
-            s = _until(mock, daemon, f"{h.name} hold", lambda s: s["t_s"] >= h.t0_s + HOLD_S[h.name] or not engaged(),
+            engaged = lambda: ep.daemon_status()["mode"] == "engaged"  # noqa: E731
+            s = _until(ep, f"{h.name} hold", lambda s: s["t_s"] >= h.t0_s + HOLD_S[h.name] or not engaged(),
                        h.t0_s + HOLD_S[h.name] + 5.0)
-            d = daemon.status()
-            if d["mode"] != "engaged":
+            d = ep.daemon_status()
+            if d["mode"] != "engaged" or d["failsafe"] != "none":
                 raise _Abort(f"{h.name} hold: at t = {s['t_s']:.1f} s the daemon is {d['mode']} (failsafe "
                              f"{d['failsafe']}), the vehicle in {s['nav_state']}")
             assert np.allclose(d["ref_p_enu_m"], h.target_mission_m, atol=1e-6), (h.name, d["ref_p_enu_m"])
@@ -182,29 +187,30 @@ def flight(request, tmp_path_factory) -> Flight:
 
         try:
             hold(holds[0])
-            r = mock.request({"cmd": "attach_payload", "mass_kg": PAYLOAD_FRACTION * st0["mass_kg"],
-                              "offset_flu_m": PAYLOAD_OFFSET_FLU_M})
+            r = ep.mock_command({"cmd": "attach_payload", "mass_kg": PAYLOAD_FRACTION * st0["mass_kg"],
+                                 "offset_flu_m": PAYLOAD_OFFSET_FLU_M})
             assert r["ok"], r
             hold(Hold("payload", r["t_s"], holds[0].target_mission_m))
-            r = mock.request({"cmd": "set_wind", "force_enu_n": WIND_FORCE_ENU_N, "gust_n": GUST_N,
-                              "gust_duration_s": GUST_DURATION_S, "gust_mean_interval_s": GUST_INTERVAL_S,
-                              "seed": WIND_SEED})
+            r = ep.mock_command({"cmd": "set_wind", "force_enu_n": WIND_FORCE_ENU_N, "gust_n": GUST_N,
+                                 "gust_duration_s": GUST_DURATION_S, "gust_mean_interval_s": GUST_INTERVAL_S,
+                                 "seed": WIND_SEED})
             assert r["ok"], r
             hold(Hold("payload+wind", r["t_s"], holds[0].target_mission_m))
             target = holds[0].target_mission_m + np.array(JUMP_MISSION_M)
-            r = daemon.request({"cmd": "upload", "trajectory": {"type": "setpoint", "p_enu_m": target.tolist(),
-                                                                 "yaw_enu_rad": math.pi / 2}})
+            r = ep.daemon_command({"cmd": "upload", "trajectory": {"type": "setpoint", "p_enu_m": target.tolist(),
+                                                                    "yaw_enu_rad": math.pi / 2}})
             assert r["ok"] and r["started"], r
-            hold(Hold("jump", mock.status()["t_s"], target))
+            hold(Hold("jump", ep.mock_status()["t_s"], target))
         except _Abort as exc:
             out.aborted = str(exc)
-        if daemon.status()["mode"] == "engaged":
-            r = daemon.request({"cmd": "land"})
+        if ep.daemon_status()["mode"] == "engaged":
+            r = ep.daemon_command({"cmd": "land"})
             assert r["ok"], r
-        t = mock.status()["t_s"]
-        out.landed = _until(mock, daemon, "landed and disarmed", lambda s: s["landed"] and not s["armed"], t + 40.0)
-        _until(mock, daemon, "daemon idle", lambda s: daemon.status()["mode"] == "idle", out.landed["t_s"] + 5.0)
-        out.daemon_final = daemon.status()
+        t = ep.mock_status()["t_s"]
+        out.landed = _until(ep, "landed and disarmed", lambda s: s["landed"] and not s["armed"], t + 40.0)
+        _until(ep, "daemon idle", lambda s: ep.daemon_status()["mode"] == "idle", out.landed["t_s"] + 5.0)
+        out.daemon_final = ep.daemon_status()
+        out.answers = ep.summary()
     finally:
         if daemon is not None:
             out.log_tail = daemon.proc.text()[-3000:]
@@ -304,7 +310,8 @@ def _print_table(f: Flight) -> None:
           f"({', '.join(f'{k} {v:g} s' for k, v in HOLD_S.items())}) "
           f"(hover thrust bare {f.hover_bare:.3f}){'; ABORTED: ' + f.aborted if f.aborted else ''}; mock lost "
           f"{f.landed['lost_s'] if f.landed else float('nan'):.3f} s to load, daemon missed "
-          f"{f.daemon_final['missed_deadlines'] if f.daemon_final else -1} deadlines):")
+          f"{f.daemon_final['missed_deadlines'] if f.daemon_final else -1} deadlines; slowest control-endpoint "
+          f"answers: {f.answers}):")
     _md_table(["hold", "RMSE m", "max err m", "roll amp deg", "pitch amp deg", "osc Hz", "mass kg", "wind N min-max",
                "eps_hat z"],
               [[name, f"{j['rmse_m']:.4f}", f"{j['max_err_m']:.4f}", f"{j['roll_amp_deg']:.2f}",

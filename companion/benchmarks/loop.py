@@ -374,7 +374,12 @@ def _jitter(rate: int, wake: str, spin_s: float, seconds: float, full_loop) -> d
     cpu_per_loop_us = cpu_s / max(loops, 1) * 1e6
     period_us = 1e6 / rate
     loop_us = _stats_us(loop_ns)
-    return {"wake": sched.wake_kind, "wake_fallback": sched.wake_fallback,
+    from companion.daemon.wakeup import timer_slack_ns
+
+    slack_ns = timer_slack_ns()  # what the scheduler set (companion.daemon.wakeup.set_timer_slack)
+    return {"wake": sched.wake_kind, "wake_fallback": sched.wake_fallback, "direct_wake": sched.direct_wake,
+            "sched_policy": {os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}.get(os.sched_getscheduler(0), "SCHED_OTHER"),
+            "timer_slack_ns": slack_ns,
             "lateness_ms": {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())},
             "loop_us": loop_us, "loops": loops, "overruns": sched.stats.overruns,
             "missed_deadlines": sched.stats.missed_deadlines, "cpu_pct": 100 * cpu_s / wall_s,

@@ -31,7 +31,7 @@ from companion.config import ControllerConfig
 from companion.control.cascade import AttitudeTarget, PositionCascade, Reference
 from companion.daemon.config import DaemonConfig
 from companion.daemon.estimate import EstimateState
-from companion.daemon.wakeup import KINDS, make_waiter
+from companion.daemon.wakeup import KINDS, make_waiter, set_timer_slack
 from companion.validate import spec_of
 
 
@@ -183,6 +183,8 @@ class FixedRateScheduler:
             self._on_stop()
 
     async def run(self, max_loops: int | None = None) -> None:
+        if self.wake != "sleep":
+            set_timer_slack(1)  # SCHED_OTHER: expire within 1 ns, not 50 us (real-time threads have no slack)
         waiter = make_waiter(self.wake, self.clock_ns)
         self.wake_kind, self.wake_fallback = waiter.kind, waiter.fallback
         if waiter.fallback:  # said once, plainly: the loop runs, with the coarser wake-up

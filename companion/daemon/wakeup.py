@@ -39,7 +39,7 @@ TIMER_ABSTIME = 1  # also TFD_TIMER_ABSTIME
 TFD_NONBLOCK = os.O_NONBLOCK
 TFD_CLOEXEC = os.O_CLOEXEC
 KINDS = ("timerfd", "thread", "sleep")
-PR_SET_TIMERSLACK = 29
+PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30
 
 
 def set_timer_slack(ns: int = 1) -> bool:
@@ -50,6 +50,14 @@ def set_timer_slack(ns: int = 1) -> bool:
         return _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
+
+
+def timer_slack_ns() -> int:
+    """The calling thread's timer slack (ns; -1 where prctl is not available)."""
+    try:
+        return int(_libc().prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0))
+    except (OSError, AttributeError):
+        return -1
 
 
 class _Timespec(ctypes.Structure):

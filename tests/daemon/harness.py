@@ -157,7 +157,7 @@ class Endpoints:
         return r
 
     def summary(self) -> str:
-        return ", ".join(f"{k} {v:.2f} s" + (f" ({self.retries[k]} unanswered)" if self.retries.get(k) else "")
+        return ", ".join(f"{k} {v * 1e3:.1f} ms" + (f" ({self.retries[k]} unanswered)" if self.retries.get(k) else "")
                          for k, v in sorted(self.slowest_s.items()))
 
 

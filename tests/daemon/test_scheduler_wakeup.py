@@ -10,7 +10,7 @@ import time
 import pytest
 
 from companion.daemon.loop import FixedRateScheduler
-from companion.daemon.wakeup import make_waiter
+from companion.daemon.wakeup import make_waiter, set_timer_slack, timer_slack_ns
 
 
 @pytest.mark.parametrize("wake", ["timerfd", "thread", "sleep"])
@@ -22,9 +22,12 @@ def test_wakes_on_the_deadline_grid_never_early(wake):
         if seq == 5:
             time.sleep(0.013)  # an overrun: the next deadlines are skipped, never bunched
 
+    set_timer_slack(50_000)  # the kernel's default, for the check below
     sched = FixedRateScheduler(250.0, step, wake=wake)
     asyncio.run(sched.run(max_loops=12))
     assert sched.wake_kind == wake and sched.wake_fallback == ""
+    # PR_SET_TIMERSLACK 1 ns on the real-clock wake-ups (a real-time thread has none: 0)
+    assert timer_slack_ns() in ((0, 1) if wake != "sleep" else (0, 50_000))
     period = sched.period_ns
     d0 = seen[0][1]
     assert all((d - d0) % period == 0 for _, d, _ in seen)

@@ -137,7 +137,9 @@ class Endpoints:
                 time.sleep(0.1)
 
     def mock_status(self) -> dict:
-        return self._read("mock status", self.mock, lambda: self.mock.request({"cmd": "status"}))
+        r = self._read("mock status", self.mock, lambda: self.mock.request({"cmd": "status"}))
+        assert r["ok"], r  # (the endpoint answers a status it could not build with ok false and why)
+        return r
 
     def daemon_status(self) -> dict:
         r = self._read("daemon status", self.daemon, lambda: self.daemon.request({"cmd": "status"}))

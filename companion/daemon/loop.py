@@ -143,7 +143,7 @@ class FixedRateScheduler:
     (default) or ``"thread"`` (companion.daemon.wakeup; ``wake_kind`` says which is in use and
     ``wake_fallback`` why, if not the one asked for). On the timerfd a sync ``step`` runs straight
     from the event loop's selector when the timer's expiry is seen (`_TimerRun`: no future, no task
-    resume in between; ``direct`` False when the loop's selector could not be hooked and the fd's
+    resume in between; ``direct_wake`` False when the loop's selector could not be hooked and the fd's
     reader callback runs it). ``"sleep"``, or an injected clock, uses
     ``asyncio.sleep``, whose timer wakes up to 1 ms late (epoll's timeout is whole milliseconds):
     there ``spin_s`` before the deadline the loop yields (``sleep(0)``: other callbacks such as
@@ -176,8 +176,8 @@ class FixedRateScheduler:
         self._on_stop = None  # set by a running _TimerRun
 
     def stop(self) -> None:
-        """No step starts after this (on the timerfd, `run` returns at once; otherwise at the next
-        wake-up, after which ``sleep``/``thread`` still run that one step)."""
+        """End `run` (from the loop's thread). On the timerfd with a sync step it returns at once and
+        no further step starts; otherwise it returns after the next wake-up and the step that runs."""
         self._stop = True
         if self._on_stop is not None:
             self._on_stop()

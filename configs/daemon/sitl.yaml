@@ -37,7 +37,7 @@ vo:
 
 loop:
   rate_hz: 100
-  spin_s: 0.0                        # yield-spin this long before each deadline (epoll wakes up to 1 ms late); costs CPU
+  spin_s: 0.0                        # the timerfd wakes within ~0.1 ms (README "Speed"); a yield-spin before each deadline costs CPU
 
 failsafe:
   vo_stale_s: 0.2                    # VO older than this: hold the last estimate ...

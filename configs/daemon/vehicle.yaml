@@ -15,7 +15,7 @@ vo:
 
 loop:
   rate_hz: 100
-  spin_s: 0.001                       # yield-spin this long before each deadline (epoll wakes up to 1 ms late); costs CPU
+  spin_s: 0.0                         # the timerfd wakes within ~0.1 ms (README "Speed"); a yield-spin before each deadline costs CPU
 
 failsafe:
   geofence: {min_enu_m: [-3, -3, -0.5], max_enu_m: [3, 3, 2.5]}

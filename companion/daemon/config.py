@@ -227,7 +227,7 @@ class DaemonConfig:
     takeoff_alt_m: float = setting(Num(0.3, 20.0), 1.0, key="engage.takeoff_alt_m")
     recorder_dir: str = setting(Text(), "runs/daemon", key="recorder.dir")
     recorder_rotate_bytes: int = ROTATE_MB_DEFAULT * 2**20  # recorder.rotate_mb
-    recorder_flush_interval_s: float = setting(Num(0.01, 1.0), 0.25, key="recorder.flush_interval_s")
+    recorder_flush_interval_s: float = setting(Num(0.01, 1.0), 0.5, key="recorder.flush_interval_s")
     recorder_queue: int = setting(Num(16, 10**6, integer=True), 4096, key="recorder.queue")
     recorder_max_total_bytes: int = MAX_TOTAL_MB_DEFAULT * 2**20  # recorder.max_total_mb
     #: /vo records of rejected samples written at most this often (the rest counted: records_suppressed)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import io
 import json
 import struct
+import threading
 import zlib
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -127,3 +128,38 @@ def implied_length(mm, pos: int, op: int, limit: int) -> int | None:
 def crc_of(mm, a: int, b: int) -> int:
     with memoryview(mm) as mv, mv[a:b] as part:
         return zlib.crc32(part)
+
+
+#: zstd level of the recorder's chunks: 15 writes the demo's file 4 % smaller than the mcap writer's 3,
+#: at ~5 ms of the writer thread per 0.5 s chunk (zstandard compresses without the GIL); README "Recording"
+ZSTD_LEVEL = 15
+
+
+class _ZstdAtLevel:
+    """``mcap.writer`` compresses a chunk with ``zstandard.compress(data)`` (level 3) and has no level
+    option: this stands in for its ``zstandard`` module and compresses at the level the calling thread
+    set (`set_level`; the recorder's writer thread), other threads at zstandard's default."""
+
+    def __init__(self, module) -> None:
+        self._module = module
+        self._local = threading.local()
+
+    def __getattr__(self, name):
+        return getattr(self._module, name)
+
+    def set_level(self, level: int) -> None:
+        self._local.compressor = self._module.ZstdCompressor(level=level)
+
+    def compress(self, data, *args, **kw):
+        c = getattr(self._local, "compressor", None)
+        return c.compress(data) if c is not None and not args and not kw else self._module.compress(data, *args, **kw)
+
+
+def writer_zstd() -> _ZstdAtLevel:
+    """The stand-in for ``mcap.writer``'s zstandard module (installed on first use)."""
+    import mcap.writer
+    import zstandard
+
+    if not isinstance(mcap.writer.zstandard, _ZstdAtLevel):
+        mcap.writer.zstandard = _ZstdAtLevel(zstandard)
+    return mcap.writer.zstandard

@@ -138,7 +138,7 @@ class _State:
         topic, decode = self.decoders.get(cid, (self.topic(cid), _json))
         self.read_count += 1
         try:
-            value = decode(data)
+            value = decode(data, log_time)
         except (ValueError, RecursionError, SchemaError) as exc:
             self.problem(offset, "damaged", f"a message on {topic} (sequence {seq}, log time {log_time}) does not "
                                             f"decode ({type(exc).__name__}: {str(exc)[:80]})", "this message skipped")

@@ -10,6 +10,17 @@ are exactly the ones it computed with and `companion replay` reproduces the log 
 ``u_p`` and ``thrust_norm``, the outputs replay compares that nothing rounds, stay float64. A loop without a
 control part has ``has_control`` false and NaN control fields; the dicts read back are the JSON
 ones (control fields only when computed, ``vo_hold`` only while true, non-finite as ``None``).
+
+Wire version 2 (issue 14, bytes per loop): what a reader can derive is not written, and the fields
+are ordered flags and constants first, noisy floats last (zstd matches the unchanged run against
+the previous message). /loop: ``t_mono_ns`` is the message's log time plus ``t_mono_after_log_ns``
+(0 as the daemon records), ``deadline_ns`` is ``t_mono_ns - late_ns``, ``e_p_enu_m`` is
+``p_enu_m - ref_p_enu_m`` (float64 of the two float32 values: exactly the error the control step
+computed with, companion.daemon.loop.control_step). /vo: ``capture_time_us`` is the log time (us)
+minus ``capture_before_log_us``, ``stamp_us`` is ``capture_time_us - stamp_offset_us`` (the clock's
+mapping offset: constant while it holds) or -1 when ``stamp_kept`` is false. The readers (`loop_dict`,
+`vo_dict`, given the log time) give back the same dicts as for version 1 (a ``uint8 WIRE_VERSION``
+constant in the schema text names the version; version-1 files are read by their own schema).
 """
 
 from __future__ import annotations
@@ -55,28 +66,38 @@ def _plan(cls) -> list[tuple[str, str, int, str]]:
 _LOOP_PLAN = _plan(LoopRecord)
 _CONTROL_PLAN = _plan(LoopControl)
 _LOOP_STRINGS = tuple(f.name for f in dataclasses.fields(LoopRecord) if f.type == "str")
-LOOP = Layout("companion/LoopRecord",
-              [(r, c, n) for n, _, c, r in _LOOP_PLAN] + [("bool", 0, "has_control")]
-              + [(r, c, n) for n, _, c, r in _CONTROL_PLAN], _LOOP_STRINGS,
+#: fields not written (wire version 2): derived by `loop_dict` from what is
+LOOP_DERIVED = {"t_mono_ns": "log time + t_mono_after_log_ns", "deadline_ns": "t_mono_ns - late_ns",
+                "e_p_enu_m": "p_enu_m - ref_p_enu_m"}
+#: the wire's order (version 2): flags and counters, the reference, timing, the adaptive state,
+#: the estimate and the controller's outputs; a record field not named here goes last
+_LOOP_ORDER = ("has_control", "adapt", "sent", "saturated", "tilt_clamped", "vo_hold", "overruns", "record_drops",
+               "vo_resets", "yaw_vo_from_mission_rad", "ref_yaw_enu_rad", "ref_p_enu_m", "ref_v_enu_m_s",
+               "ref_a_enu_m_s2", "seq", "t_mono_after_log_ns", "late_ns", "period_s", "compute_us", "vo_age_s",
+               "eps_hat", "m_hat", "w_hat_norm", "max_phi", "p_enu_m", "v_enu_m_s", "yaw_enu_rad", "S", "chi", "u_p",
+               "thrust_norm", "q_d_ned_frd", "rpy_d_rad")
+
+
+def _loop_wire() -> list[tuple[str, str, int, str, bool]]:
+    """(name, kind, count, ros type, in the control part) of /loop's wire fields, in wire order."""
+    fields = {n: (n, k, c, r, False) for n, k, c, r in _LOOP_PLAN if n not in LOOP_DERIVED}
+    fields.update({n: (n, k, c, r, True) for n, k, c, r in _CONTROL_PLAN if n not in LOOP_DERIVED})
+    fields["has_control"] = ("has_control", "bool", 0, "bool", None)
+    fields["t_mono_after_log_ns"] = ("t_mono_after_log_ns", "int", 0, "int64", None)
+    fields["late_ns"] = ("late_ns", "int", 0, "int64", None)
+    order = [n for n in _LOOP_ORDER if n in fields] + [n for n in fields if n not in _LOOP_ORDER]
+    return [fields[n] for n in order]
+
+
+_LOOP_WIRE = _loop_wire()
+LOOP = Layout("companion/LoopRecord", [(r, c, n) for n, _, c, r, _ in _LOOP_WIRE],
+              _LOOP_STRINGS,
               comment="One control loop (companion.daemon.records.LoopRecord). ENU/FLU unless a name says ned;\n"
-                      "thrust_norm 0..1; NaN: not known; the control fields only mean something when has_control.")
-_NO_CONTROL = []
-for _n, _k, _c, _r in _CONTROL_PLAN:
-    _NO_CONTROL.extend([_NAN] * _c if _c else [False if _k == "bool" else 0 if _k == "int" else _NAN])
-_NO_CONTROL = tuple(_NO_CONTROL)
-_LOOP_GET = [(n, c, k) for n, k, c, _ in _LOOP_PLAN]
-_CONTROL_GET = [(n, c, k) for n, k, c, _ in _CONTROL_PLAN]
-
-
-def _flatten(obj, plan, vals: list) -> None:
-    for name, count, kind in plan:
-        v = getattr(obj, name)
-        if count:
-            vals.extend(v.tolist() if hasattr(v, "tolist") else v)
-        elif v is None:
-            vals.append(_NAN)
-        else:
-            vals.append(v)
+                      "thrust_norm 0..1; NaN: not known; the control fields only mean something when has_control.\n"
+                      "Not written, derived (wire version 2): t_mono_ns = log time + t_mono_after_log_ns,\n"
+                      "deadline_ns = t_mono_ns - late_ns, e_p_enu_m = p_enu_m - ref_p_enu_m.",
+              constants=("uint8 WIRE_VERSION=2",))
+_NO_CONTROL_VALUE = {"bool": False, "int": 0}
 
 
 def _pack(layout: Layout, vals: list, strings) -> bytes:
@@ -88,17 +109,28 @@ def _pack(layout: Layout, vals: list, strings) -> bytes:
         return layout.encode(vals, strings)
 
 
-def encode_loop(rec: LoopRecord) -> bytes:
-    """One `LoopRecord` as a ``companion/LoopRecord`` ros1 message (module docstring)."""
-    vals: list = []
-    _flatten(rec, _LOOP_GET, vals)
+def encode_loop(rec: LoopRecord, log_time_ns: int | None = None) -> bytes:
+    """One `LoopRecord` as a ``companion/LoopRecord`` ros1 message (module docstring: wire version 2);
+    ``log_time_ns``: the message's log time (None: ``rec.t_mono_ns``, as the daemon offers it)."""
+    t = rec.t_mono_ns
     c = rec.control
-    if c is None:
-        vals.append(False)
-        vals.extend(_NO_CONTROL)
-    else:
-        vals.append(True)
-        _flatten(c, _CONTROL_GET, vals)
+    vals: list = []
+    for name, kind, count, _, in_control in _LOOP_WIRE:
+        if in_control is None:
+            v = (c is not None if name == "has_control" else
+                 t - (t if log_time_ns is None else int(log_time_ns)) if name == "t_mono_after_log_ns" else
+                 t - rec.deadline_ns)
+        elif in_control:
+            if c is None:
+                vals.extend((_NAN,) * count) if count else vals.append(_NO_CONTROL_VALUE.get(kind, _NAN))
+                continue
+            v = getattr(c, name)
+        else:
+            v = getattr(rec, name)
+        if count:
+            vals.extend(v.tolist() if hasattr(v, "tolist") else v)
+        else:
+            vals.append(_NAN if v is None else v)
     return _pack(LOOP, vals, (str(getattr(rec, s)) for s in _LOOP_STRINGS))
 
 
@@ -110,8 +142,21 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
-def loop_dict(m: dict) -> dict:
-    """A decoded ``companion/LoopRecord`` as the JSON /loop object (`LoopRecord.to_dict` shape)."""
+def _sub(a, b):
+    if a is None or b is None:
+        return None
+    return [None if x is None or y is None else x - y for x, y in zip(a, b)]
+
+
+def loop_dict(m: dict, log_time_ns: int | None = None) -> dict:
+    """A decoded ``companion/LoopRecord`` (wire version 1 or 2) as the JSON /loop object
+    (`LoopRecord.to_dict` shape), the derived fields of version 2 computed (module docstring)."""
+    if "t_mono_ns" not in m and "t_mono_after_log_ns" in m:  # version 2
+        m = dict(m)
+        m["t_mono_ns"] = int(log_time_ns or 0) + m["t_mono_after_log_ns"]
+        m["deadline_ns"] = m["t_mono_ns"] - m["late_ns"]
+        if m.get("has_control"):
+            m["e_p_enu_m"] = _sub(_jsonable(m.get("p_enu_m")), _jsonable(m.get("ref_p_enu_m")))
     out = {}
     for name, _, _, _ in _LOOP_PLAN:
         if name == "vo_hold":
@@ -138,41 +183,67 @@ _VO_FIXED = [("int64", 0, "seq"), ("int64", 0, "capture_time_us"), ("int64", 0, 
              ("float32", 3, "omega_flu_rad_s"), ("bool", 0, "accepted"), ("bool", 0, "has_pose"),
              ("bool", 0, "has_clock")]
 _VO_STRINGS = ("frame", "source", "reason", "clock_clock", "clock_method")
-VO = Layout("companion/VoSample", _VO_FIXED + _VO_CLOCK, _VO_STRINGS,
+#: wire version 2: flags and the clock's slow fields first, then times relative to the log time and
+#: the clock offset (module docstring), the latency, the noisy pose last
+_VO_WIRE = [("bool", 0, "accepted"), ("bool", 0, "has_pose"), ("bool", 0, "has_clock"), ("bool", 0, "stamp_kept"),
+            ("int32", 0, "reset_counter"), ("int32", 0, "quality"), ("float32", 0, "pose_var_m2"),
+            ("bool", 0, "clock_converged"), ("float64", 0, "clock_offset_s"), ("float32", 0, "clock_drift_ppm"),
+            ("float32", 0, "clock_timesync_rtt_ms"), ("int32", 0, "clock_reacquisitions"),
+            ("int32", 0, "clock_timesync_samples"), ("int32", 0, "clock_timesync_resets"), ("int64", 0, "seq"),
+            ("int64", 0, "stamp_offset_us"), ("int64", 0, "capture_before_log_us"), ("float32", 0, "clock_latency_ms"),
+            ("float32", 3, "p_enu_m"), ("float32", 3, "v_enu_m_s"), ("float32", 4, "q_enu_flu"),
+            ("float32", 3, "omega_flu_rad_s")]
+VO = Layout("companion/VoSample", _VO_WIRE, _VO_STRINGS,
             comment="A VO sample after conversion to the vehicle frame (ENU/FLU), with its raw fields and its\n"
                     "source's clock mapping (clock_*: companion.daemon.vo_clock); has_pose false: only the\n"
-                    "rejection (accepted, reason, source) is known.")
+                    "rejection (accepted, reason, source) is known. Wire version 2: capture_time_us = log time (us)\n"
+                    "- capture_before_log_us; stamp_us (the sender's stamp) = capture_time_us - stamp_offset_us\n"
+                    "if stamp_kept, else -1.",
+            constants=("uint8 WIRE_VERSION=2",))
 _NAN_V = {3: (_NAN,) * 3, 4: (_NAN,) * 4}
+#: p and v in the order /loop has them (p_enu_m, v_enu_m_s: zstd matches /loop's copy in one run)
+_VO_VECTORS = (("p_enu_m", 3), ("v_enu_m_s", 3), ("q_enu_flu", 4), ("omega_flu_rad_s", 3))
 
 
 def _num(v, default=_NAN):
     return default if v is None else v
 
 
-def encode_vo(d: dict) -> bytes:
-    """A /vo dict (`VoPose.record`, or a bare rejection) as a ``companion/VoSample`` message."""
+def encode_vo(d: dict, log_time_ns: int | None = None) -> bytes:
+    """A /vo dict (`VoPose.record`, or a bare rejection) as a ``companion/VoSample`` message (wire
+    version 2); ``log_time_ns``: the message's log time (None: the capture time)."""
     has_pose = "seq" in d
-    vals = [int(d.get("seq", 0)), int(d.get("capture_time_us", 0)), int(d.get("stamp_us", -1)),
-            int(d.get("reset_counter", 0)), int(d.get("quality", 0)), float(_num(d.get("pose_var_m2")))]
-    for name, n in (("p_enu_m", 3), ("q_enu_flu", 4), ("v_enu_m_s", 3), ("omega_flu_rad_s", 3)):
+    capture = int(d.get("capture_time_us", 0))
+    log_us = capture if log_time_ns is None else int(log_time_ns) // 1000
+    stamp = int(d.get("stamp_us", -1))
+    clock = d.get("clock")
+    c = clock or {}
+    vals = [bool(d.get("accepted", False)), has_pose, clock is not None, stamp != -1, int(d.get("reset_counter", 0)),
+            int(d.get("quality", 0)), float(_num(d.get("pose_var_m2"))),
+            bool(c.get("converged", False)), float(_num(c.get("offset_s"))), float(_num(c.get("drift_ppm"))),
+            float(_num(c.get("timesync_rtt_ms"))), int(c.get("reacquisitions", 0)), int(c.get("timesync_samples", 0)),
+            int(c.get("timesync_resets", 0)), int(d.get("seq", 0)), capture - stamp if stamp != -1 else 0,
+            log_us - capture if has_pose else 0, float(_num(c.get("latency_ms")))]
+    for name, n in _VO_VECTORS:
         v = d.get(name)
         vals.extend(_NAN_V[n] if v is None else (v.tolist() if hasattr(v, "tolist") else [_num(x) for x in v]))
-    clock = d.get("clock")
-    vals += [bool(d.get("accepted", False)), has_pose, clock is not None]
-    c = clock or {}
-    vals += [bool(c.get("converged", False)), float(_num(c.get("offset_s"))), float(_num(c.get("drift_ppm"))),
-             float(_num(c.get("latency_ms"))), float(_num(c.get("timesync_rtt_ms"))), int(c.get("reacquisitions", 0)),
-             int(c.get("timesync_samples", 0)), int(c.get("timesync_resets", 0))]
     strings = (str(d.get("frame", "")), str(d.get("source", "")), str(d.get("reason", "")),
                str(c.get("clock", "")), str(c.get("method", "")))
     return _pack(VO, vals, strings)
 
 
-def vo_dict(m: dict) -> dict:
-    """A decoded ``companion/VoSample`` as the JSON /vo object."""
+_VO_OUT = [k for _, _, k in _VO_FIXED if k not in ("has_pose", "has_clock")]
+
+
+def vo_dict(m: dict, log_time_ns: int | None = None) -> dict:
+    """A decoded ``companion/VoSample`` (wire version 1 or 2) as the JSON /vo object."""
     if not m.get("has_pose"):
         return {"accepted": bool(m.get("accepted")), "reason": m.get("reason", ""), "source": m.get("source", "")}
-    out = {k: _jsonable(m.get(k)) for _, _, k in _VO_FIXED if k not in ("has_pose", "has_clock")}
+    if "capture_before_log_us" in m:  # version 2
+        m = dict(m)
+        m["capture_time_us"] = int(log_time_ns or 0) // 1000 - m["capture_before_log_us"]
+        m["stamp_us"] = m["capture_time_us"] - m["stamp_offset_us"] if m.get("stamp_kept") else -1
+    out = {k: _jsonable(m.get(k)) for k in _VO_OUT}
     out["accepted"] = bool(out["accepted"])
     for k in ("frame", "source", "reason"):
         out[k] = m.get(k, "")
@@ -223,8 +294,8 @@ class MavlinkLayout:
         return self.layout.encode(vals, (str(d[s]) for s in self.layout.strings))
 
 
-def mavlink_dict(msg_type: str) -> Callable[[dict], dict]:
-    def to_dict(m: dict) -> dict:
+def mavlink_dict(msg_type: str) -> Callable[[dict, int | None], dict]:
+    def to_dict(m: dict, _log_time_ns: int | None = None) -> dict:
         return {"mavpackettype": msg_type, **{k: _jsonable(v) for k, v in m.items()}}
     return to_dict
 
@@ -240,7 +311,7 @@ def dict_for_schema(name: str) -> Callable[[dict], dict] | None:
     return None
 
 
-def decode_json(data: bytes) -> Any:
+def decode_json(data: bytes, _log_time_ns: int | None = None) -> Any:
     return json.loads(data)
 
 
@@ -250,7 +321,8 @@ def out_topic(topic: str) -> str:
 
 
 def decoder_for(encoding: str, schema: tuple[str, str, bytes] | None):
-    """decode(bytes) -> value for a channel's message encoding and schema (raises on what it cannot read)."""
+    """decode(bytes, log_time_ns) -> value for a channel's message encoding and schema (raises on
+    what it cannot read; the log time: wire version 2 writes some times relative to it)."""
     if encoding == "json":
         return decode_json
     if encoding == "ros1" and schema is not None and schema[1] == "ros1msg":
@@ -259,13 +331,13 @@ def decoder_for(encoding: str, schema: tuple[str, str, bytes] | None):
         except (SchemaError, UnicodeDecodeError, ValueError) as exc:
             text = f"schema {schema[0]!r}: {exc}"
 
-            def fail(_data: bytes, text=text):
+            def fail(_data: bytes, _t=None, text=text):
                 raise SchemaError(text)
             return fail
         shape = dict_for_schema(schema[0])
-        return raw if shape is None else (lambda data: shape(raw(data)))
+        return (lambda data, _t=None: raw(data)) if shape is None else (lambda data, t=None: shape(raw(data), t))
 
-    def unknown(_data: bytes):
+    def unknown(_data: bytes, _t=None):
         raise SchemaError(f"message encoding {encoding[:20]!r} with schema "
                           f"{(schema[0], schema[1]) if schema else None}: not one this reader decodes")
     return unknown

@@ -7,7 +7,8 @@ The same bytes go to the sinks (`add_sink`: the live view), on the writer thread
 Durability against SIGKILL: the python mcap writer keeps a whole chunk (1 MiB by default) in memory
 and writes the summary only in ``finish()``, so a SIGKILL would leave nothing readable. Here chunks
 are small (``chunk_bytes``, 64 KiB) and the writer calls ``Writer.flush()`` every ``flush_interval_s``
-(0.25 s): the page cache survives the process, so a killed run's file holds every message up to the
+(0.5 s; each flush ends a chunk, and a chunk restarts zstd's history: 0.25 s cost 11 B per demo loop
+more): the page cache survives the process, so a killed run's file holds every message up to the
 last flush (``tests/daemon/test_recorder.py::test_sigkill_loses_under_one_second``). Such a file has
 no footer; `read_mcap` reads it sequentially to the cut (companion.daemon.mcap_read: CRCs checked,
 decompression bounded, damage reported).
@@ -36,6 +37,7 @@ from typing import Any, Callable
 
 from mcap.writer import CompressionType, Writer
 
+from companion.daemon.mcap_bytes import ZSTD_LEVEL, writer_zstd
 from companion.daemon.mcap_read import METADATA_CRC_KEY, count_messages_after, metadata_crc
 from companion.daemon.recorder_limits import MAX_ERRORS, LogDirectory, RecorderStats, RejectionLimiter, Sinks  # noqa: F401 (re-exported)
 from companion.daemon.recorder_topics import (CHANNELS, TOPICS, encode_json, encode_message,  # noqa: F401
@@ -43,7 +45,6 @@ from companion.daemon.recorder_topics import (CHANNELS, TOPICS, encode_json, enc
 
 #: queued items that wake the writer thread without a /loop record (producers other than the daemon)
 WAKE_AT = 64
-
 
 class Recorder:
     """Threaded MCAP writer with a bounded, non-blocking input queue.
@@ -58,6 +59,7 @@ class Recorder:
         deletion a ``log_deleted`` event. At least 2 x ``rotate_bytes`` (a file can reach that);
         default 2 GiB (the daemon's ``recorder.max_total_mb``).
     flush_interval_s: the longest time between two ``Writer.flush()`` calls (bounds SIGKILL loss).
+    zstd_level: the chunks' zstd level (`ZSTD_LEVEL`), set on the writer thread.
     queue_size: bounded queue length; when full, `offer` drops and counts.
     rejections_per_s: ``/vo`` records of rejected samples written at most this often (a burst of
         one second's worth); the others are counted and summarised (``records_suppressed``).
@@ -75,10 +77,11 @@ class Recorder:
         prefix: str = "companion",
         rotate_bytes: int = 256 * 1024 * 1024,
         max_total_bytes: int | None = None,
-        flush_interval_s: float = 0.25,
+        flush_interval_s: float = 0.5,
         chunk_bytes: int = 64 * 1024,
         queue_size: int = 4096,
         compression: str = "zstd",
+        zstd_level: int = ZSTD_LEVEL,
         rejections_per_s: float = 50.0,
         retry_s: float = 1.0,
         clock_ns: Callable[[], int] = time.monotonic_ns,
@@ -100,6 +103,9 @@ class Recorder:
         self.max_total_bytes = max_total_bytes
         self.flush_interval_s = flush_interval_s
         self.chunk_bytes = chunk_bytes
+        if not 1 <= zstd_level <= 22:
+            raise ValueError(f"recorder.zstd_level: {zstd_level} outside [1, 22]")
+        self.zstd_level = int(zstd_level)
         self.compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
         self.rejections_per_s = float(rejections_per_s)
         self.retry_s = float(retry_s)
@@ -291,14 +297,14 @@ class Recorder:
             if item and self._writer is None:
                 self.stats.lost += 1  # no file: counted, not silently gone
                 if self._sinks:
-                    e = encode_message(item[0], item[2])
+                    e = encode_message(item[0], item[2], item[1])
                     self._sinks(e.channel_topic, item[1], e.data)
             elif item:
                 topic, t_ns, obj = item
                 if topic == "/controller/snapshot" and self._rotate_pending:
                     self._rotate()  # a new file begins with its snapshot: it replays alone
                 try:
-                    e = encode_message(topic, obj)
+                    e = encode_message(topic, obj, t_ns)
                 except Exception as exc:  # noqa: BLE001 - a record that does not encode: lost, counted, not the file
                     self.stats.lost += 1
                     self._note_error(exc)
@@ -419,6 +425,7 @@ class Recorder:
                               topic=topic, count=n, total=total.get(topic, 0))
 
     def _run(self) -> None:
+        writer_zstd().set_level(self.zstd_level)  # this thread's chunks (the file opened in start() has none yet)
         last_flush = next_retry = time.monotonic()
         stop = False
         while not stop:

@@ -93,14 +93,16 @@ for _t, _m in _MAVLINK.items():
 CHANNELS: dict[str, tuple[str, str, bytes, str]] = dict(_SCHEMAS)
 
 
-def encode_message(topic: str, obj: Any) -> Encoded:
+def encode_message(topic: str, obj: Any, log_time_ns: int | None = None) -> Encoded:
     """``obj`` offered on ``topic`` (a record or a dict) as its channel, schema and bytes. /loop
-    takes a `LoopRecord` or a /loop dict (read as `LoopRecord.from_dict`: unknown keys dropped)."""
+    takes a `LoopRecord` or a /loop dict (read as `LoopRecord.from_dict`: unknown keys dropped).
+    ``log_time_ns``: the message's log time (/loop and /vo write some times relative to it,
+    companion.daemon.record_wire; None: as the daemon offers them)."""
     if topic == "/loop":
         rec = obj if isinstance(obj, LoopRecord) else LoopRecord.from_dict(obj)
-        return Encoded("/loop", *_SCHEMAS["/loop"][:3], "ros1", record_wire.encode_loop(rec))
+        return Encoded("/loop", *_SCHEMAS["/loop"][:3], "ros1", record_wire.encode_loop(rec, log_time_ns))
     if topic == "/vo":
-        return Encoded("/vo", *_SCHEMAS["/vo"][:3], "ros1", record_wire.encode_vo(obj))
+        return Encoded("/vo", *_SCHEMAS["/vo"][:3], "ros1", record_wire.encode_vo(obj, log_time_ns))
     if topic == "/telemetry" and isinstance(obj, dict):
         m = _MAVLINK.get(obj.get("mavpackettype", ""))
         if m is not None:

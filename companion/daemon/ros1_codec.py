@@ -29,10 +29,12 @@ class Layout:
     """One message type: fixed fields (``count`` 0 = scalar, N = fixed array), then strings.
 
     ``encode(values, strings)`` takes the fixed fields' values flattened in order (a tuple or list)
-    and the strings; the schema text lists the fields in the same order.
+    and the strings; the schema text lists the fields in the same order, after any ``constants``
+    (``"uint8 WIRE_VERSION=2"``: ROS1 constants, in the text only).
     """
 
-    def __init__(self, name: str, fields: Sequence[Field], strings: Sequence[str] = (), comment: str = "") -> None:
+    def __init__(self, name: str, fields: Sequence[Field], strings: Sequence[str] = (), comment: str = "",
+                 constants: Sequence[str] = ()) -> None:
         for t, _, n in fields:
             if t not in FORMATS:
                 raise SchemaError(f"{name}.{n}: type {t!r} is not a ROS1 primitive ({sorted(FORMATS)})")
@@ -41,7 +43,7 @@ class Layout:
         self.strings = tuple(strings)
         self.struct = struct.Struct("<" + "".join(f"{c if c else ''}{FORMATS[t]}" for t, c, _ in fields))
         self.n_values = sum(max(c, 1) for _, c, _ in fields)
-        lines = [f"# {line}" for line in comment.splitlines()]
+        lines = [f"# {line}" for line in comment.splitlines()] + list(constants)  # "uint8 NAME=value": not serialised
         lines += [f"{t}[{c}] {n}" if c else f"{t} {n}" for t, c, n in fields]
         lines += [f"string {s}" for s in self.strings]
         self.schema_text = "\n".join(lines) + "\n"

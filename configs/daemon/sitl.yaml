@@ -81,7 +81,7 @@ recorder:
   dir: runs/daemon
   rotate_mb: 256
   max_total_mb: 2048                 # this recorder's files in dir (earlier runs too): the oldest deleted beyond it
-  flush_interval_s: 0.25
+  flush_interval_s: 0.5                # a SIGKILL loses at most this; each flush ends a zstd chunk (README "Recording")
   queue: 4096
   rejections_per_s: 50               # /vo records of rejected samples written at most this often; the rest counted
 

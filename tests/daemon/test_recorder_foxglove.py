@@ -65,6 +65,7 @@ def test_an_independent_ros1_decoder_reads_every_binary_channel(tmp_path):
         path = rec.current_path
     ours = read_mcap(path, strict=True)
     theirs: dict[str, list] = {}
+    log_times: dict[str, list] = {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         encodings = {(s.name, s.encoding) for s in reader.get_summary().schemas.values()}
@@ -73,6 +74,7 @@ def test_an_independent_ros1_decoder_reads_every_binary_channel(tmp_path):
                         "/telemetry/STATUSTEXT"]):
             assert channel.message_encoding == "ros1" and schema.encoding == "ros1msg"
             theirs.setdefault(channel.topic, []).append(decoded)
+            log_times.setdefault(channel.topic, []).append(_msg.log_time)
     assert ("companion/LoopRecord", "ros1msg") in encodings and ("companion.Event", "jsonschema") in encodings
 
     loops = theirs["/loop"]
@@ -81,9 +83,15 @@ def test_an_independent_ros1_decoder_reads_every_binary_channel(tmp_path):
     assert list(loops[0].u_p) == (V * 1.0001).tolist() and loops[0].thrust_norm == 0.45  # float64: exact
     assert list(loops[0].q_d_ned_frd) == np.float32([0.9, 0.1, 0.0, 0.42]).tolist()  # float32
     assert math.isnan(loops[0].vo_age_s) and math.isnan(loops[1].thrust_norm) and loops[0].tilt_clamped
-    for (_, mine), other in zip(ours.messages["/loop"], loops):
-        for k in ("seq", "t_mono_ns", "deadline_ns", "period_s", "sent", "overruns", "record_drops", "mode"):
+    for (_, mine), other, t_log in zip(ours.messages["/loop"], loops, log_times["/loop"]):
+        for k in ("seq", "period_s", "sent", "overruns", "record_drops", "mode"):
             assert mine[k] == getattr(other, k), k
+        # wire version 2: the times relative to the log time, e_p derived (record_wire's docstring)
+        assert mine["t_mono_ns"] == t_log + other.t_mono_after_log_ns == 10 * other.seq
+        assert mine["deadline_ns"] == mine["t_mono_ns"] - other.late_ns == 9 * other.seq
+        if other.has_control:
+            assert mine["e_p_enu_m"] == [p - r for p, r in zip(other.p_enu_m, other.ref_p_enu_m)]
+    assert not hasattr(loops[0], "e_p_enu_m") and not hasattr(loops[0], "t_mono_ns")
     (_, r0), (_, r1), _, _ = loop_records(ours)
     assert r0.control is not None and r1.control is None and r0.control.thrust_norm == 0.45
 
@@ -92,6 +100,9 @@ def test_an_independent_ros1_decoder_reads_every_binary_channel(tmp_path):
     assert not vo[4].has_pose and vo[4].reason == "non-finite"
     assert ours.messages["/vo"][4][1] == {"accepted": False, "reason": "non-finite", "source": "udp"}
     assert ours.messages["/vo"][0][1]["clock"]["offset_s"] == 1234.5 and ours.messages["/vo"][0][1]["pose_var_m2"] is None
+    for (_, mine), other, t_log in zip(ours.messages["/vo"][:4], vo, log_times["/vo"]):
+        assert mine["capture_time_us"] == t_log // 1000 - other.capture_before_log_us == 1_000_000 + other.seq
+        assert mine["stamp_us"] == mine["capture_time_us"] - other.stamp_offset_us == 77 and other.stamp_kept
 
     att, hb, text = theirs["/telemetry/ATTITUDE_QUATERNION"][0], theirs["/telemetry/HEARTBEAT"][0], \
         theirs["/telemetry/STATUSTEXT"][0]

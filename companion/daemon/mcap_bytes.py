@@ -147,8 +147,9 @@ class _ZstdAtLevel:
     def __getattr__(self, name):
         return getattr(self._module, name)
 
-    def set_level(self, level: int) -> None:
-        self._local.compressor = self._module.ZstdCompressor(level=level)
+    def set_level(self, level: int | None) -> None:
+        """This thread's chunks at ``level`` (None: zstandard's default again)."""
+        self._local.compressor = None if level is None else self._module.ZstdCompressor(level=level)
 
     def compress(self, data, *args, **kw):
         c = getattr(self._local, "compressor", None)

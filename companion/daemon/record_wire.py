@@ -209,12 +209,13 @@ def _num(v, default=_NAN):
     return default if v is None else v
 
 
-def encode_vo(d: dict, log_time_ns: int | None = None) -> bytes:
+def encode_vo(d: dict, log_time_ns: int) -> bytes:
     """A /vo dict (`VoPose.record`, or a bare rejection) as a ``companion/VoSample`` message (wire
-    version 2); ``log_time_ns``: the message's log time (None: the capture time)."""
+    version 2); ``log_time_ns``: the log time the message is written with (its capture time is
+    written relative to it)."""
     has_pose = "seq" in d
     capture = int(d.get("capture_time_us", 0))
-    log_us = capture if log_time_ns is None else int(log_time_ns) // 1000
+    log_us = int(log_time_ns) // 1000
     stamp = int(d.get("stamp_us", -1))
     clock = d.get("clock")
     c = clock or {}

@@ -96,12 +96,16 @@ CHANNELS: dict[str, tuple[str, str, bytes, str]] = dict(_SCHEMAS)
 def encode_message(topic: str, obj: Any, log_time_ns: int | None = None) -> Encoded:
     """``obj`` offered on ``topic`` (a record or a dict) as its channel, schema and bytes. /loop
     takes a `LoopRecord` or a /loop dict (read as `LoopRecord.from_dict`: unknown keys dropped).
-    ``log_time_ns``: the message's log time (/loop and /vo write some times relative to it,
-    companion.daemon.record_wire; None: as the daemon offers them)."""
+    ``log_time_ns``: the log time the message is written with (/loop and /vo write some times
+    relative to it, companion.daemon.record_wire; required for /vo; for /loop None means
+    ``t_mono_ns``, as the daemon offers it)."""
     if topic == "/loop":
         rec = obj if isinstance(obj, LoopRecord) else LoopRecord.from_dict(obj)
         return Encoded("/loop", *_SCHEMAS["/loop"][:3], "ros1", record_wire.encode_loop(rec, log_time_ns))
     if topic == "/vo":
+        if log_time_ns is None:
+            raise ValueError("encode_message('/vo', ...): the log time is needed "
+                             "(the capture time is written relative to it)")
         return Encoded("/vo", *_SCHEMAS["/vo"][:3], "ros1", record_wire.encode_vo(obj, log_time_ns))
     if topic == "/telemetry" and isinstance(obj, dict):
         m = _MAVLINK.get(obj.get("mavpackettype", ""))

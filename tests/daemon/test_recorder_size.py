@@ -194,3 +194,42 @@ def test_a_wire_version_1_file_reads_as_it_was_written(tmp_path):
     assert (v["seq"], v["capture_time_us"], v["stamp_us"], v["quality"]) == (3, 1_000_000, 77, 100)
     assert v["clock"]["offset_s"] == 1234.5 and v["clock"]["latency_ms"] == 0.75 and v["clock"]["method"] == "one-way"
     assert c.messages["/loop_json"][0][1]["e_p_enu_m"] == [0.1, 0, 0]
+
+
+def _chunks(path) -> list:
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    with open(path, "rb") as f:
+        return [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+
+
+def test_the_recorder_compresses_at_its_level_and_other_writers_at_zstds_default(tmp_path):
+    """The recorder's chunks are zstd at `ZSTD_LEVEL` (its writer thread's level); an mcap writer on
+    another thread (here the test's) still compresses at zstandard's default: the stand-in for
+    mcap.writer's zstandard module is per thread."""
+    import zstandard
+
+    with Recorder(tmp_path / "rec", flush_interval_s=1.0) as rec:
+        for topic, t, obj in _flight(200):
+            rec.offer(topic, obj, t)
+        path = rec.current_path
+    assert rec.drops == 0
+    at_level = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+    chunks = _chunks(path)
+    assert chunks and all(c.compression == "zstd" for c in chunks)
+    for c in chunks:
+        raw = zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
+        assert c.data == at_level.compress(raw)
+        assert len(c.data) < len(zstandard.compress(raw))  # not the default level's output
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        cid = w.register_channel("/x", "json", w.register_schema("s", "jsonschema", b"{}"))
+        for i in range(300):
+            w.add_message(cid, log_time=i, publish_time=i, data=b'{"i": %d, "pad": "%s"}' % (i, b"x" * (i % 37)))
+        w.finish()
+    (c,) = _chunks(other)
+    raw = zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
+    assert c.data == zstandard.compress(raw)

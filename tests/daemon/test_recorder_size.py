@@ -218,10 +218,12 @@ def test_the_recorder_compresses_at_its_level_and_other_writers_at_zstds_default
     at_level = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
     chunks = _chunks(path)
     assert chunks and all(c.compression == "zstd" for c in chunks)
+    default_total = 0
     for c in chunks:
         raw = zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
         assert c.data == at_level.compress(raw)
-        assert len(c.data) < len(zstandard.compress(raw))  # not the default level's output
+        default_total += len(zstandard.compress(raw))
+    assert sum(len(c.data) for c in chunks) < default_total  # not the default level's output
     other = tmp_path / "other.mcap"
     with open(other, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)

@@ -18,6 +18,7 @@ from mcap.writer import CompressionType, Writer
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.daemon.mcap_bytes import ZSTD_LEVEL, writer_zstd
+from companion.daemon.mcap_size import size_report
 from companion.daemon.recorder import Recorder, loop_records, read_mcap
 from companion.daemon.recorder_topics import CHANNELS, encode_message
 from companion.daemon.records import LoopControl, LoopRecord
@@ -118,6 +119,8 @@ def test_bytes_per_loop_of_a_realistic_flight_stay_under_the_bound(tmp_path):
     assert len(c.messages["/loop"]) == n and len(c.messages["/vo"]) == 2 * n
     per_loop = len(blob) / n
     assert per_loop <= SYNTHETIC_BOUND_B_PER_LOOP, f"{per_loop:.1f} B per loop"
+    report = size_report(str(path))  # the README's command (python -m companion.daemon.mcap_size)
+    assert report["bytes_per_loop"] == per_loop and report["channels"]["/vo"][0] == 2 * n
     # the same file read back is what was offered: nothing the wire leaves out is lost
     recs = [o for tp, _, o in items if tp == "/loop"]
     for (t, r), o in zip(loop_records(c), recs):

@@ -1,0 +1,48 @@
+"""Where an MCAP file's bytes go: ``python -m companion.daemon.mcap_size FILE...`` prints the file's
+bytes per ``/loop`` message (the figure of issue 14) and, per channel, the messages and their mean
+payload bytes before compression, from the file's own records (read by mcap_read's checked walk)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from collections import Counter
+
+from mcap.reader import make_reader
+
+
+def size_report(path: str) -> dict:
+    """``{"file", "bytes", "loops", "bytes_per_loop", "channels": {topic: [messages, mean payload B]}}``."""
+    from companion.daemon.recorder import read_mcap
+
+    loops = len(read_mcap(path).messages.get("/loop", []))
+    n, raw = Counter(), Counter()
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            n[channel.topic] += 1
+            raw[channel.topic] += len(message.data)
+    size = os.path.getsize(path)
+    return {"file": str(path), "bytes": size, "loops": loops, "bytes_per_loop": size / loops if loops else None,
+            "channels": {t: [n[t], raw[t] / n[t]] for t in sorted(n)}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m companion.daemon.mcap_size", description=__doc__.split("\n\n")[0])
+    p.add_argument("files", nargs="+")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    for path in args.files:
+        r = size_report(path)
+        if args.json:
+            print(json.dumps(r))
+            continue
+        per = "n/a" if r["bytes_per_loop"] is None else f"{r['bytes_per_loop']:.1f}"
+        print(f"{path}: {r['bytes']} B / {r['loops']} /loop messages = {per} B per loop")
+        for topic, (count, mean) in r["channels"].items():
+            print(f"  {topic:<36} {count:>7} messages  {mean:7.1f} B each before compression")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

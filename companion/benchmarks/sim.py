@@ -1,11 +1,14 @@
 """`companion bench sim`: how fast the offline simulator is, side by side in one run.
 
+- the kernel's JIT compile time (or, once numba's cache exists, its load time), measured apart
+  by ``fast.warm_up()`` before any figure, so it is in none of them;
 - one flight: ``offline.run`` of ``hover_payload`` (Neural-FxSMC, PX4-like inner loop), its
-  real-time factor (simulated s per wall s);
+  real-time factor (simulated s per wall s), on the compiled loop and on the Python reference
+  path (``backend="python"``) in the same run;
 - batch throughput: ``offline.run_batch`` (sitl_mock/world/batch.py) on the first N cases of the
   robustness family (seed 0: the sweep's airframes, payloads, wind, VO; Neural-FxSMC on the
   PX4-like inner loop), in simulated vehicle-seconds per wall second, N = 1, 16, 256 (``--sizes``),
-  beside the single path (``offline.run``) on the same cases;
+  beside the single path (``offline.run``, compiled and Python) on the same case;
 - rotorpy (the reference simulator of tests/plant/test_rotorpy.py, same set-up) holding the
   hover: its Multirotor stepped at 1 kHz with the hover thrust, beside our RigidBodyPlant on the
   same inputs (plant only: rotorpy has no PX4-like loop).
@@ -19,6 +22,7 @@ import math
 import os
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -111,10 +115,17 @@ def run(args) -> dict:
         raise SystemExit(f"companion bench sim: --sizes {args.sizes!r}: comma-separated integers >= 1")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"bench sim: load average {load:.2f} ...", file=sys.stderr)
-    one = offline.run("hover_payload", offline.SimOptions(controller="neural-fxsmc", inner="px4", duration_s=args.duration))
-    res: dict = {"load_average": load,
-                 "one_flight": {"scenario": "hover_payload", "controller": "neural-fxsmc", "inner": "px4",
-                                "sim_s": one.duration_s, "wall_s": one.wall_s, "real_time_factor": one.real_time_factor}}
+    from sitl_mock.world import fast  # noqa: PLC0415 (numba: an ImportError naming the pip command without it)
+
+    jit_s = fast.warm_up()  # compile, or load numba's cache: timed apart, never inside a throughput figure
+    print(f"bench sim: kernel compiled / loaded in {jit_s:.2f} s", file=sys.stderr)
+    one_opts = offline.SimOptions(controller="neural-fxsmc", inner="px4", duration_s=args.duration)
+    one = offline.run("hover_payload", one_opts)
+    ref = offline.run("hover_payload", replace(one_opts, backend="python"))
+    flight = lambda r: {"scenario": "hover_payload", "controller": "neural-fxsmc", "inner": "px4",  # noqa: E731
+                        "backend": r.backend, "sim_s": r.duration_s, "wall_s": r.wall_s, "real_time_factor": r.real_time_factor}
+    res: dict = {"load_average": load, "jit": {"compile_or_load_s": jit_s, "cache": _cache_state()},
+                 "one_flight": flight(one), "one_flight_python": flight(ref)}
     cfg = load_controller_config("configs/vehicle.yaml")
     batch = []
     for n in sizes:
@@ -126,11 +137,13 @@ def run(args) -> dict:
         batch.append({"n": n, "vehicle_s": sim, "wall_s": wall, "vehicle_s_per_s": sim / wall})
         print(f"bench sim: batch N = {n}: {sim / wall:.0f} vehicle-s per wall s", file=sys.stderr)
     scs, opts = _family(1, args.batch_duration)
-    t0 = time.perf_counter()
-    r = offline.run(scs[0], opts, config=cfg)
-    wall = time.perf_counter() - t0
     res["batch"] = batch
-    res["single_path_family"] = {"n": 1, "vehicle_s": r.duration_s, "wall_s": wall, "vehicle_s_per_s": r.duration_s / wall}
+    for key, o in (("single_path_family", opts), ("single_path_family_python", replace(opts, backend="python"))):
+        t0 = time.perf_counter()
+        r = offline.run(scs[0], o, config=cfg)
+        wall = time.perf_counter() - t0
+        res[key] = {"n": 1, "backend": r.backend, "vehicle_s": r.duration_s, "wall_s": wall,
+                    "vehicle_s_per_s": r.duration_s / wall}
     res["hover_plant"] = _hover_plants(args.rotorpy_duration)
     best = max(b["vehicle_s_per_s"] for b in batch)
     res["goals"] = {"one_flight_rtf": {"goal": GOALS["one_flight_rtf"], "value": one.real_time_factor,
@@ -140,16 +153,28 @@ def run(args) -> dict:
     return res
 
 
+def _cache_state() -> str:
+    """Whether numba's cache files of the kernel exist (a first run compiles, later ones load)."""
+    import pathlib  # noqa: PLC0415
+
+    d = pathlib.Path(__file__).resolve().parents[2] / "sitl_mock" / "world" / "__pycache__"
+    return f"{len(list(d.glob('kernel*.nbi')))} kernel index files in {d}"
+
+
 def report(res: dict) -> str:
-    o, g = res["one_flight"], res["goals"]
-    lines = [f"one flight ({o['scenario']}, {o['controller']} on the {o['inner']} inner loop, {o['sim_s']:.0f} s): "
-             f"real-time factor {o['real_time_factor']:.1f} (goal >= {g['one_flight_rtf']['goal']:.0f}: "
-             f"{'met' if g['one_flight_rtf']['met'] else 'not met'})",
+    o, g, p = res["one_flight"], res["goals"], res["one_flight_python"]
+    lines = [f"kernel compile / cache load: {res['jit']['compile_or_load_s']:.2f} s (not in the figures below)",
+             f"one flight ({o['scenario']}, {o['controller']} on the {o['inner']} inner loop, {o['sim_s']:.0f} s, "
+             f"{o['backend']}): real-time factor {o['real_time_factor']:.1f} (goal >= {g['one_flight_rtf']['goal']:.0f}: "
+             f"{'met' if g['one_flight_rtf']['met'] else 'not met'}); the Python reference path: {p['real_time_factor']:.1f}",
              f"{'batch N':<10}{'vehicle-s':>12}{'wall s':>10}{'vehicle-s / s':>16}"]
     for b in res["batch"]:
         lines.append(f"{b['n']:<10}{b['vehicle_s']:>12.0f}{b['wall_s']:>10.2f}{b['vehicle_s_per_s']:>16.1f}")
     s = res["single_path_family"]
     lines.append(f"{'single':<10}{s['vehicle_s']:>12.0f}{s['wall_s']:>10.2f}{s['vehicle_s_per_s']:>16.1f}   (offline.run, same family)")
+    s = res["single_path_family_python"]
+    lines.append(f"{'python':<10}{s['vehicle_s']:>12.0f}{s['wall_s']:>10.2f}{s['vehicle_s_per_s']:>16.1f}   "
+                 "(offline.run backend='python', the reference)")
     lines.append(f"batch goal >= {g['batch_vehicle_s_per_s']['goal']:.0f} vehicle-s / s: "
                  f"{'met' if g['batch_vehicle_s_per_s']['met'] else 'not met'} (best {g['batch_vehicle_s_per_s']['value']:.0f})")
     h = res["hover_plant"]

@@ -65,6 +65,11 @@ class SimOptions:
     stop_on_crash: bool = False  # stop at a crash: tilt > crash_tilt_deg, ground contact after the take-off
     # ramp + 1 s (after a lift-off: "crash: ground"; never airborne: "no take-off"), a non-finite command
     crash_tilt_deg: float = 60.0
+    # "numba": the compiled loop (sitl_mock.world.batch.run_compiled: plant + PX4-like inner loop in a numba
+    # kernel; an ImportError naming the pip command without numba); "python": this module's loop (the
+    # reference); None: "numba" where the kernel covers the case (inner "px4", rigid plant, payloads, wind,
+    # sensor, VO: sitl_mock.world.fast.check_compiled), "python" otherwise. SimResult.backend says which ran.
+    backend: str | None = None
 
 
 def _thrust_n(thrust: float, config: ControllerConfig, plant) -> float:
@@ -78,6 +83,10 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
         config: ControllerConfig | None = None, progress: bool = False) -> SimResult:
     """Fly ``scenario`` with ``options``; returns a :class:`SimResult` (trace + metrics)."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if _compiled(sc, options):
+        from sitl_mock.world.batch import run_compiled  # noqa: PLC0415 (batch imports this module)
+
+        return run_compiled([sc], options, config)[0]
     if options.controller not in CONTROLLERS:
         raise ValueError(f"controller = {options.controller!r}: allowed values {list(CONTROLLERS)}")
     inner_kind = options.inner or ("px4" if options.controller == "px4" else "paper")
@@ -222,6 +231,27 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
                              diverged, stopped)
     return SimResult(sc.name, options.controller, inner_kind, options.network, seed, sim_t, wall,
                      sim_t / wall if wall > 0 else math.inf, result_metrics, trace)
+
+
+BACKENDS = (None, "numba", "python")
+
+
+def _compiled(sc: Scenario, options: SimOptions) -> bool:
+    """Whether :func:`run` takes the compiled loop (``SimOptions.backend``)."""
+    if options.backend not in BACKENDS:
+        raise ValueError(f"backend = {options.backend!r}: allowed values {list(BACKENDS)}")
+    if options.backend == "python":
+        return False
+    from sitl_mock.world.fast import check_compiled  # noqa: PLC0415
+
+    inner = options.inner or ("px4" if options.controller == "px4" else "paper")
+    try:
+        check_compiled(sc, inner)
+    except NotImplementedError:
+        if options.backend == "numba":
+            raise
+        return False
+    return True
 
 
 def _crash(plant, t_s: float, airborne_from_s: float, crash_cos: float, nonfinite: int, was_airborne: bool) -> str:

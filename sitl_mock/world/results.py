@@ -81,6 +81,7 @@ class SimResult:
     real_time_factor: float
     metrics: SimMetrics
     trace: SimTrace
+    backend: str = "python"  # "numba": the compiled loop (sitl_mock.world.batch / kernel), "python": offline.run's own
 
     def summary(self) -> dict:
         """JSON-serialisable summary (no trace)."""

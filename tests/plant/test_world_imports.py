@@ -1,5 +1,6 @@
 """The import contract of sitl_mock/world (its README): numpy, PyYAML, matplotlib (plots only) and
-companion's pure packages; never the flight path, the MAVLink shell, sockets or asyncio."""
+companion's pure packages; never the flight path, the MAVLink shell, sockets or asyncio. numba only
+in kernel_jit.py (the compiled simulator), loaded only when the compiled loop runs."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import sys
 
 WORLD = pathlib.Path(__file__).resolve().parents[2] / "sitl_mock" / "world"
 ALLOWED_THIRD_PARTY = {"numpy", "yaml", "matplotlib"}
+NUMBA_ONLY_IN = "kernel_jit.py"
 ALLOWED_COMPANION = ("companion.control", "companion.frames", "companion.trajectory", "companion.config",
                      "companion.validate")
 STDLIB_FORBIDDEN = {"asyncio", "socket", "selectors", "subprocess", "threading"}
@@ -38,6 +40,8 @@ def test_every_world_module_imports_only_what_its_readme_allows():
                 ok = name.startswith("sitl_mock.world")
             elif top in sys.stdlib_module_names:
                 ok = top not in STDLIB_FORBIDDEN
+            elif top == "numba":
+                ok = path.name == NUMBA_ONLY_IN
             else:
                 ok = top in ALLOWED_THIRD_PARTY
             if not ok:
@@ -48,7 +52,7 @@ def test_every_world_module_imports_only_what_its_readme_allows():
 def test_importing_the_world_loads_no_flight_path_no_mavlink_no_asyncio():
     code = ("import sys, sitl_mock.world.offline, sitl_mock.world.inner_loop, sitl_mock.world.scenario\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in "
-            "('pymavlink', 'mavsdk', 'asyncio', 'matplotlib') or m.startswith('companion.daemon')"
+            "('pymavlink', 'mavsdk', 'asyncio', 'matplotlib', 'numba') or m.startswith('companion.daemon')"
             " or (m.startswith('sitl_mock.') and not m.startswith('sitl_mock.world'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"

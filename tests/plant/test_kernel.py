@@ -72,3 +72,23 @@ def test_plant_step_lands_like_the_reference():
         landed = landed if landed is not None or not ref.on_ground else k
     assert landed is not None and w.F[0, K.TD] == pytest.approx(ref.last_touchdown_speed_m_s, abs=1e-12)
     assert not ref.on_ground  # 30 N lifts the 2.3 kg vehicle off again
+
+
+def test_a_changed_source_drops_the_kernels_numba_cache(tmp_path, monkeypatch):
+    """numba checks a cached function against its own file only; the stamp covers plant.py too."""
+    from sitl_mock.world import kernel_jit
+
+    for f in kernel_jit.SOURCES:
+        (tmp_path / f).write_bytes((kernel_jit._HERE / f).read_bytes())
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    monkeypatch.setattr(kernel_jit, "_HERE", tmp_path)
+    kernel_jit._drop_stale_cache()  # stamps the current sources
+    files = [cache / "kernel.segment-1.py311.nbi", cache / "plant.rigid_deriv-1.py311.1.nbc", cache / "other.nbi"]
+    for f in files:
+        f.write_text("x")
+    kernel_jit._drop_stale_cache()
+    assert all(f.exists() for f in files)  # unchanged sources: the cache is kept
+    (tmp_path / "plant.py").write_text((tmp_path / "plant.py").read_text() + "\n# edited\n")
+    kernel_jit._drop_stale_cache()
+    assert [f.exists() for f in files] == [False, False, True]

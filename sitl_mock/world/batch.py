@@ -172,6 +172,8 @@ class _Batched(_Controllers):
     def reference(self, t):
         for traj, rows in self.trajs.values():
             r = traj.reference(t)
+            if len(rows) == self.n:  # one trajectory for all (the sweep's mission): broadcast, no gather
+                rows = slice(None)
             self.ref_p[rows], self.ref_v[rows], self.ref_a[rows], self.ref_yaw[rows] = (
                 r.p_enu_m, r.v_enu_m_s, r.a_enu_m_s2, r.yaw_enu_rad)
 

@@ -97,15 +97,8 @@ class Payload:
 
 def rk4(f, x, ctx, dt, *extra):
     """One classic RK4 step of ``x_dot = f(x, ctx, *extra)`` with ``ctx`` held (zero-order hold)
-    over ``dt``; ``x`` a tuple of components (floats), or a (components, vehicles) array for a
-    batch (``dt`` a float or per vehicle): the same sums, on whole arrays."""
-    if isinstance(x, np.ndarray):
-        k1 = np.array(f(x, ctx, *extra))
-        h = 0.5 * dt
-        k2 = np.array(f(x + h * k1, ctx, *extra))
-        k3 = np.array(f(x + h * k2, ctx, *extra))
-        k4 = np.array(f(x + dt * k3, ctx, *extra))
-        return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    over ``dt``; ``x`` a tuple of components (floats). (The compiled simulator's RK4 is
+    ``kernel_fns.rk4_rigid``: these sums in this order.)"""
     k1 = f(x, ctx, *extra)
     h = 0.5 * dt
     k2 = f(tuple(a + h * b for a, b in zip(x, k1)), ctx, *extra)

@@ -180,22 +180,6 @@ class RateControl:
             tuple(float(x) for x in v) for v in (self._p, self._i, self._d, self._ff, self._J, self._ilim))
         self.reset()
 
-    @classmethod
-    def batch(cls, inertias_kg_m2, gains, torque_limits_nm) -> "RateControl":
-        """One rate PID per vehicle stepped at once (:meth:`update_components` with ``ARRAY``):
-        inertia, gains and torque limit per vehicle (lists); one D-term cutoff for all."""
-        cutoffs = {g.dterm_cutoff_hz for g in gains}
-        if len(cutoffs) != 1:
-            raise ValueError(f"RateControl.batch: dterm_cutoff_hz differs between vehicles ({sorted(cutoffs)})")
-        rc = cls(gains=gains[0])
-        n = len(gains)
-        col = lambda f: tuple(np.array([float(f(g, j)[i]) for g, j in zip(gains, inertias_kg_m2)]) for i in range(3))  # noqa: E731
-        rc._p_t, rc._i_t, rc._d_t, rc._ff_t = (col(lambda g, j, k=k: getattr(g, k)) for k in ("p", "i", "d", "ff"))
-        rc._ilim_t, rc._J_t = col(lambda g, j: g.int_limit_rad_s2), col(lambda g, j: j)
-        rc.torque_limit_nm = np.asarray(torque_limits_nm, dtype=float)
-        rc._int_t, rc._accel_t = [np.zeros(n)] * 3, [np.zeros(n)] * 3
-        return rc
-
     def reset(self) -> None:
         self._int_t = [0.0, 0.0, 0.0]
         self._prev_rate: list[float] | None = None

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from dataclasses import replace
 
@@ -26,7 +27,7 @@ from companion.config import load_controller_config
 from companion.trajectory import from_spec
 from sitl_mock.world.airframe import thrust_n_from_norm
 from sitl_mock.world.controllers import CONTROLLERS, make_position_controller, zero_network
-from sitl_mock.world.fast import World, check_compiled, kernel_module
+from sitl_mock.world.fast import World, check_compiled, kernel_module, warm_up
 from sitl_mock.world.loop_settings import LoopSettings
 from sitl_mock.world.offline import SimOptions, _divider
 from sitl_mock.world.results import SimResult, SimTrace, metrics
@@ -61,8 +62,9 @@ def run_batch(scenarios, options: SimOptions = SimOptions(), config=None) -> lis
     return run_compiled(scs, options, config, batched=True)
 
 
-def run_compiled(scs, options: SimOptions, config=None, batched: bool = False) -> list[SimResult]:
-    """The compiled loop (module docstring); ``batched``: one Neural-FxSMC batch for all vehicles."""
+def run_compiled(scs, options: SimOptions, config=None, batched: bool = False, progress: bool = False) -> list[SimResult]:
+    """The compiled loop (module docstring); ``batched``: one Neural-FxSMC batch for all vehicles;
+    ``progress``: a line on stderr every ~2 s (as ``offline.run``)."""
     if not scs:
         return []
     if options.controller not in CONTROLLERS:
@@ -96,7 +98,9 @@ def run_compiled(scs, options: SimOptions, config=None, batched: bool = False) -
         trajs[key][1].append(i)
     ctl = (_Batched if batched else _Each)(K, w, scs, loops, cfg, options, trajs, dt * pos_every)
     n_rec = w.n_rec
-    t_wall = time.perf_counter()
+    if not K.segment.signatures:  # numba compiles / loads its cache at the first call: not in wall_s
+        warm_up()
+    t_wall = last_progress = time.perf_counter()
     w.advance(-1, 0)
     k = 0
     while True:
@@ -117,6 +121,10 @@ def run_compiled(scs, options: SimOptions, config=None, batched: bool = False) -
         if ctl.all_done():
             break
         k = k_next
+        if progress and time.perf_counter() - last_progress > 2.0:
+            last_progress = time.perf_counter()
+            print(f"  sim {names[0]}{' ...' if n > 1 else ''} {options.controller}: t = {k * dt:.0f}/{duration:.0f} s",
+                  file=sys.stderr)
     wall = (time.perf_counter() - t_wall) / n
     out = []
     R, rec, rec1, unit = w.REC, ctl.rec, ctl.rec1, ctl.unit

@@ -86,7 +86,7 @@ def run(scenario: Scenario | str | pathlib.Path, options: SimOptions = SimOption
     if _compiled(sc, options):
         from sitl_mock.world.batch import run_compiled  # noqa: PLC0415 (batch imports this module)
 
-        return run_compiled([sc], options, config)[0]
+        return run_compiled([sc], options, config, progress=progress)[0]
     if options.controller not in CONTROLLERS:
         raise ValueError(f"controller = {options.controller!r}: allowed values {list(CONTROLLERS)}")
     inner_kind = options.inner or ("px4" if options.controller == "px4" else "paper")

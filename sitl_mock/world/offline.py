@@ -20,6 +20,11 @@ hover-thrust start, the VO the position controller reads and the PX4 gains. The 
 controllers are ``sitl_mock.world.controllers``, the inner loop ``sitl_mock.world.inner_loop``
 (the one the MAVLink mock flies too), tuned gains ``sitl_mock.world.tuned``, the trace, metrics,
 report and plot ``sitl_mock.world.results``.
+
+Backends (``SimOptions.backend``): this module's loop is the reference (``"python"``); by default a
+case the compiled loop covers (PX4-like inner loop, rigid plant, payloads, wind, sensor, VO) runs
+there (``sitl_mock.world.batch.run_compiled``: the same loop with everything between two
+controller steps in one numba call, equal to this one to rounding; docs/simulation.md "Backends").
 """
 
 from __future__ import annotations

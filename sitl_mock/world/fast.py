@@ -131,7 +131,9 @@ class World:
             P[i, K.AIRFROM] = float(sc.trajectory.get("takeoff_s", 0.0)) + 1.0 if sc.trajectory else 1.0
         S[:, K.KEND] = n_steps
         self.F, self.S, self.P, self.PL, self.GT = F, S, P, PL, GT
-        self.VOQ = np.zeros((n, int(math.ceil(lat_max * rate_max)) + 4, 7))
+        # VO samples waiting: taken within the latency, plus those delivered since the last event (a segment)
+        seg_s = max(pos_every, rec_every) * dt
+        self.VOQ = np.zeros((n, int(math.ceil((lat_max + seg_s) * rate_max)) + 4, 7))
         sens_lat = max(float(s.sensor.latency_s) for s in scs)
         self.SH = np.zeros((n, int(math.ceil(sens_lat / dt)) + 4, 14))
         block = 512

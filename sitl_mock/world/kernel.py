@@ -141,6 +141,8 @@ def _pre(F, S, P, VOQ, VONZ, SH, SNZ, i, k, dt):
     """Sensor model and VO sampler of vehicle ``i`` at grid step ``k`` (module docstring)."""
     if P[i, SNOISY] != 0.0:  # SensorModel.observe: the state of latency ago, noise added
         D = SH.shape[1]
+        if S[i, SCNT] - S[i, SHEAD] >= D:
+            raise RuntimeError("kernel: sensor latency buffer full (fast.World sizes it from the latency)")
         c = S[i, SCNT] % D
         for j in range(13):
             SH[i, c, j] = F[i, j]
@@ -166,6 +168,8 @@ def _pre(F, S, P, VOQ, VONZ, SH, SNZ, i, k, dt):
     t = k * dt
     if P[i, VOHAS] != 0.0 and t >= F[i, VON] - 1e-9:  # VoSampler.due / sample
         R = VOQ.shape[1]
+        if S[i, VOC] >= R:
+            raise RuntimeError("kernel: VO queue full (fast.World sizes it from the latency, rate and segment)")
         nz = VONZ[i, S[i, VOI]]
         S[i, VOI] += 1
         slot = (S[i, VOH] + S[i, VOC]) % R

@@ -137,3 +137,16 @@ def test_bench_sim_runs_short():
     assert set(res["goals"]) == {"one_flight_rtf", "batch_vehicle_s_per_s"}
     assert res["jit"]["compile_or_load_s"] > 0 and res["one_flight"]["backend"] == "numba"
     assert res["one_flight_python"]["real_time_factor"] > 0
+
+
+def test_slow_position_loop_fast_vo_long_latency_compiled_equals_python():
+    """Long segments (a 25 Hz position loop: 20 plant steps per kernel call) with 250 Hz VO and
+    80 ms latency: the queue of VO samples waiting in the kernel is at its fullest."""
+    d = family.case_scenario(0, 1)
+    d["controller"].update(position_rate_hz=25.0, record_rate_hz=25.0)
+    d["controller"]["vo"].update(rate_hz=250.0, latency_s=0.08)
+    sc = Scenario.from_dict(d, "slow loop")
+    opts = offline.SimOptions(controller="neural-fxsmc", inner="px4", duration_s=4.0)
+    cfg = load_controller_config(sweep.DEFAULT_CONFIG)
+    a, c = offline.run(sc, replace(opts, backend="python"), config=cfg), offline.run(sc, opts, config=cfg)
+    assert c.backend == "numba" and _max_diff(a, c) < 1e-9 and _metrics_close(a, c)

@@ -232,8 +232,10 @@ class _Each(_Controllers):
             raise ValueError(f"network=False (W_hat held at 0) needs a controller with a network, not {options.controller!r}")
         self.params = [s.plant for s in scs]
         self.refs, self.tgs, self.prev = [None] * self.n, [None] * self.n, [None] * self.n
-        self.has_vo = [i in set(self.vo_rows.tolist()) for i in range(self.n)]
+        vo = set(self.vo_rows.tolist())
+        self.obs_col = [K.VOP if i in vo else K.OBS for i in range(self.n)]  # what each controller reads
         self.px4 = options.controller == "px4"
+        self.live = list(range(self.n))
 
     def reference(self, t):
         for traj, rows in self.trajs.values():
@@ -242,33 +244,39 @@ class _Each(_Controllers):
                 self.refs[i] = r
 
     def step(self):
-        K, F, S = self.K, self.w.F, self.w.S
-        for i in range(self.n):
-            if S[i, K.DONE]:
-                continue
-            o = K.VOP if self.has_vo[i] else K.OBS
+        K, F, S, refs, ctls, tgs, prev, tv = self.K, self.w.F, self.w.S, self.refs, self.ctls, self.tgs, self.prev, self.tv_thrust
+        THR, QD, DONE, network = K.THR, K.QD, K.DONE, self.options.network
+        for i in self.live:
+            o = self.obs_col[i]
             p, v = F[i, o:o + 3].copy(), F[i, o + 3:o + 6].copy()
             if self.px4:
-                tg = self.ctls[i].step(p, v, self.refs[i], self.pos_dt, landed=bool(S[i, K.ONG]))
+                tg = ctls[i].step(p, v, refs[i], self.pos_dt, landed=bool(S[i, K.ONG]))
             else:
-                tg = self.ctls[i].step(p, v, self.refs[i], self.pos_dt)
-            if not self.options.network:
+                tg = ctls[i].step(p, v, refs[i], self.pos_dt)
+            if not network:
                 zero_network(self.subs[i])
-            self.tgs[i], self.unit = tg, tg.thrust_unit
+            tgs[i], self.unit = tg, tg.thrust_unit
             thr = tg.thrust
             th_n = thr if self.newton else self.params[i].thrust_n_from_norm(thr)
             if not math.isfinite(th_n):
                 S[i, K.NFIN] += 1
                 th_n = 0.0
-            if self.prev[i] is not None:
-                self.tv_thrust[i] += abs(thr - self.prev[i])
-            self.prev[i] = thr
-            qw, qx, qy, qz = (float(c) for c in tg.q_enu_flu_d)
+            if prev[i] is not None:
+                tv[i] += abs(thr - prev[i])
+            prev[i] = thr
+            q = tg.q_enu_flu_d
+            qw, qx, qy, qz = q.tolist()
             qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             if not math.isfinite(qn) or qn < 1e-12:
                 raise ValueError(f"quaternion {[qw, qx, qy, qz]} has no usable norm")
-            F[i, K.THR], F[i, K.QD], F[i, K.QD + 1], F[i, K.QD + 2], F[i, K.QD + 3] = th_n, qw, qx, qy, qz
-            self.w.ref_p[i] = self.refs[i].p_enu_m
+            F[i, THR] = th_n
+            F[i, QD:QD + 4] = q
+            self.w.ref_p[i] = refs[i].p_enu_m
+
+    def all_done(self) -> bool:
+        S, DONE = self.w.S, self.K.DONE
+        self.live = [i for i in self.live if not S[i, DONE]]
+        return not self.live
 
     def record(self, row):
         rec, rec1, F, K = self.rec, self.rec1, self.w.F, self.K

@@ -28,7 +28,7 @@ import math
 
 from sitl_mock.world.kernel_fns import (attitude_p, euler_zyx, noisy_quat, rate_axis, residual_rotor_speed, rigid_level,
                                         rigid_deriv, rk4_rigid, wind_accel)
-from sitl_mock.world.kernel_jit import njit
+from sitl_mock.world.kernel_jit import njit, njit_inline
 
 # F (n, NF) float: per-vehicle state
 X, LAG, MP, T, TQ, PTQ, INTEG, ACC, PREV, TVT, VON, VOP, THR, QD, OBS, TD, LT = (
@@ -51,7 +51,7 @@ R_P, R_V, R_EU, R_TQ, R_MASS = 0, 3, 6, 9, 12
 NR = 13
 
 
-@njit
+@njit_inline
 def _mass_properties(F, S, P, PL, i):
     """``body.Plant._update_mass_properties``: the attached payloads in attach order."""
     m, jx, jy, jz = P[i, M0], P[i, J0], P[i, J0 + 1], P[i, J0 + 2]
@@ -70,7 +70,7 @@ def _mass_properties(F, S, P, PL, i):
     F[i, MP + 4], F[i, MP + 5], F[i, MP + 6] = cx, cy, cz
 
 
-@njit
+@njit_inline
 def _payload_schedule(F, S, P, PL, i):
     """``disturbances.PayloadSchedule`` of every payload of vehicle ``i``, in spec order."""
     t = F[i, T]
@@ -93,7 +93,7 @@ def _payload_schedule(F, S, P, PL, i):
             _mass_properties(F, S, P, PL, i)
 
 
-@njit
+@njit_inline
 def _plant_step(F, S, P, PL, GT, i, th, t0, t1, t2, dt, merged):
     """``body.Plant.step`` of vehicle ``i`` (module docstring)."""
     th = min(P[i, MAXT], max(0.0, th))
@@ -136,7 +136,7 @@ def _plant_step(F, S, P, PL, GT, i, th, t0, t1, t2, dt, merged):
     F[i, T] += dt
 
 
-@njit
+@njit_inline
 def _pre(F, S, P, VOQ, VONZ, SH, SNZ, i, k, dt):
     """Sensor model and VO sampler of vehicle ``i`` at grid step ``k`` (module docstring)."""
     if P[i, SNOISY] != 0.0:  # SensorModel.observe: the state of latency ago, noise added
@@ -182,7 +182,7 @@ def _pre(F, S, P, VOQ, VONZ, SH, SNZ, i, k, dt):
             F[i, VON] += P[i, VOPER]
 
 
-@njit
+@njit_inline
 def _inner(F, S, P, i, att_dt, dterm_a):
     """PX4-like attitude P + rate PID of vehicle ``i`` on its observed state (``InnerLoop.px4``)."""
     o = OBS
@@ -226,7 +226,7 @@ def _inner(F, S, P, i, att_dt, dterm_a):
     S[i, HPT] = 1
 
 
-@njit
+@njit_inline
 def _post(F, S, P, PL, GT, REC, ref_p, CF, CI, i, k):
     """Inner loop, record, plant step and checks of vehicle ``i`` at grid step ``k``."""
     dt, pos_every, att_every, rec_every, n_steps = CF[C_DT], CI[C_POS], CI[C_ATT], CI[C_REC], CI[C_NSTEPS]

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 from sitl_mock.world import plant as _plant
-from sitl_mock.world.kernel_jit import njit
+from sitl_mock.world.kernel_jit import njit, njit_inline
 
 _SQRT1_2 = math.sqrt(0.5)
 _I_FACTOR_RAD_S = math.radians(400.0)  # px4_like._I_FACTOR_RAD_S (rate_control.cpp)
@@ -24,7 +24,7 @@ _I_FACTOR_RAD_S = math.radians(400.0)  # px4_like._I_FACTOR_RAD_S (rate_control.
 #: ``plant.rigid_deriv`` compiled: the rigid body of :class:`RigidBodyPlant` (Newton in ENU with
 #: thrust along body z and linear drag, quaternion kinematics, Euler's equations with the rotor
 #: gyroscopic term and the payload's weight torque), the same source.
-rigid_deriv = njit(_plant.rigid_deriv)
+rigid_deriv = njit_inline(_plant.rigid_deriv)
 
 
 def rk4_rigid(x, ctx, dt, consts):
@@ -181,6 +181,6 @@ def euler_zyx(w, x, y, z):
             math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
-rk4_rigid, _axpy, rigid_level = njit(rk4_rigid), njit(_axpy), njit(rigid_level)
-residual_rotor_speed, wind_accel, quat_between = njit(residual_rotor_speed), njit(wind_accel), njit(quat_between)
-attitude_p, rate_axis, noisy_quat, euler_zyx = njit(attitude_p), njit(rate_axis), njit(noisy_quat), njit(euler_zyx)
+rk4_rigid, _axpy, rigid_level = njit_inline(rk4_rigid), njit_inline(_axpy), njit_inline(rigid_level)
+residual_rotor_speed, wind_accel, quat_between = njit_inline(residual_rotor_speed), njit_inline(wind_accel), njit_inline(quat_between)
+attitude_p, rate_axis, noisy_quat, euler_zyx = njit_inline(attitude_p), njit_inline(rate_axis), njit_inline(noisy_quat), njit_inline(euler_zyx)

@@ -56,3 +56,9 @@ _drop_stale_cache()
 def njit(fn):
     """``numba.njit(cache=True)`` (IEEE arithmetic: no fastmath, so results equal the Python path to rounding)."""
     return numba.njit(cache=True)(fn)
+
+
+def njit_inline(fn):
+    """:func:`njit` inlined into its callers at numba's IR level (the kernel's helpers that take the
+    state arrays: a call would pass and reference-count every array, per vehicle and step)."""
+    return numba.njit(cache=True, inline="always")(fn)

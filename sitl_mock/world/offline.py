@@ -247,7 +247,14 @@ def _compiled(sc: Scenario, options: SimOptions) -> bool:
         raise ValueError(f"backend = {options.backend!r}: allowed values {list(BACKENDS)}")
     if options.backend == "python":
         return False
-    from sitl_mock.world.fast import check_compiled  # noqa: PLC0415
+    try:
+        from sitl_mock.world import kernel_jit  # noqa: F401, PLC0415  (numba, or an ImportError naming the pip command)
+        from sitl_mock.world.fast import check_compiled  # noqa: PLC0415
+    except ImportError as exc:  # no numba: the default takes the Python path and says so once
+        if options.backend == "numba":
+            raise
+        _warn_python_path(exc)
+        return False
 
     inner = options.inner or ("px4" if options.controller == "px4" else "paper")
     try:
@@ -257,6 +264,15 @@ def _compiled(sc: Scenario, options: SimOptions) -> bool:
             raise
         return False
     return True
+
+
+_WARNED: list[str] = []
+
+
+def _warn_python_path(exc: ImportError) -> None:
+    if not _WARNED:
+        _WARNED.append(str(exc))
+        print(f"sim: {exc}; running the Python path (about 8x slower, the same results)", file=sys.stderr)
 
 
 def _crash(plant, t_s: float, airborne_from_s: float, crash_cos: float, nonfinite: int, was_airborne: bool) -> str:

@@ -33,12 +33,18 @@ def test_the_daemon_and_the_control_math_never_import_numba():
 
 
 def test_without_numba_the_compiled_path_names_the_pip_command():
+    """Asked for by name it raises; by default the Python path flies and says so on stderr."""
     code = ("import sys; sys.modules['numba'] = None\n"
             "from sitl_mock.world import offline\n"
-            "try:\n    offline.run('hover', offline.SimOptions(controller='neural-fxsmc', inner='px4', duration_s=0.1))\n"
+            "o = offline.SimOptions(controller='neural-fxsmc', inner='px4', duration_s=0.1)\n"
+            "print(offline.run('hover', o).backend)\n"
+            "try:\n    offline.run('hover', offline.SimOptions(**{**o.__dict__, 'backend': 'numba'}))\n"
             "except ImportError as e:\n    print(e)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert "numba" in out and "pip install" in out and "[sim]" in out
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    said, raised = out.stdout.splitlines()[0], "\n".join(out.stdout.splitlines()[1:])
+    assert said == "python", out.stdout
+    assert "numba" in out.stderr and "pip install" in out.stderr and "Python path" in out.stderr, out.stderr
+    assert "numba" in raised and "pip install" in raised and "[sim]" in raised, out.stdout
 
 
 def test_attitude_p_equals_the_reference_including_opposite_tilts():

@@ -51,13 +51,12 @@ class VelocityDerivative:
         one. ``continuous`` False: the velocity is not continuous with the previous (restart).
         A non-finite velocity or ``dt_s`` restarts the filter and returns zeros (the state stays finite)."""
         v = np.asarray(v_enu_m_s, dtype=float)
+        if v.ndim == 1:
+            return np.array(self.update_floats(v.tolist(), dt_s, continuous))
         if not (continuous and math.isfinite(dt_s) and dt_s > 0):
             self.reset()
         # a batch (n, 3): the same filter row by row (a non-finite row stays in its row; the batch
         # simulator stops that vehicle, as the single one stops at divergence)
-        if v.ndim == 1 and not math.isfinite(sum(v.tolist())):
-            self.reset()
-            return self.a_enu_m_s2.copy()
         prev, self._v_prev = self._v_prev, v.copy()
         if prev is None:
             self.a_enu_m_s2 = np.zeros_like(v)
@@ -66,3 +65,23 @@ class VelocityDerivative:
         a = self.a_enu_m_s2 + k * ((v - prev) / dt_s - self.a_enu_m_s2)
         self.a_enu_m_s2 = a
         return a.copy()
+
+    def update_floats(self, v_enu_m_s, dt_s: float, continuous: bool = True) -> tuple[float, float, float]:
+        """:meth:`update` of one velocity given as 3 Python floats; returns ``a_f`` as 3 floats (the
+        same arithmetic per axis: the control loop's path)."""
+        if not (continuous and math.isfinite(dt_s) and dt_s > 0):
+            self.reset()
+        vx, vy, vz = v_enu_m_s
+        if not math.isfinite(vx + vy + vz):
+            self.reset()
+            return 0.0, 0.0, 0.0
+        prev, self._v_prev = self._v_prev, (vx, vy, vz)
+        if prev is None:
+            self.a_enu_m_s2 = np.zeros(3)
+            return 0.0, 0.0, 0.0
+        px, py, pz = prev.tolist() if type(prev) is np.ndarray else prev
+        ax, ay, az = self.a_enu_m_s2.tolist()
+        k = dt_s / (dt_s + self.tau_s)
+        a = (ax + k * ((vx - px) / dt_s - ax), ay + k * ((vy - py) / dt_s - ay), az + k * ((vz - pz) / dt_s - az))
+        self.a_enu_m_s2 = np.array(a)  # a new array each step (callers may keep the previous one)
+        return a

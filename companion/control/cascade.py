@@ -43,7 +43,7 @@ import numpy as np
 from companion.control.accel_feedback import VelocityDerivative
 from companion.control.elementwise import ARRAY, SCALAR
 from companion.control.params import ControllerConfig
-from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState
+from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState, as_floats
 
 THRUST_UNIT_LABEL = {"newton": "N", "normalized": "normalized"}
 _HOLD_ALL = np.ones(3, dtype=bool)
@@ -107,7 +107,7 @@ class AttitudeTarget:
     def finite(self) -> bool:
         """True when u_p, the thrust and the attitude are all finite. A non-finite target (NaN or
         inf in the state) must not be sent: the caller fails safe (the controller did not adapt)."""
-        return bool(self.position.finite and math.isfinite(self.thrust) and np.isfinite(self.q_enu_flu_d).all())
+        return bool(self.position.finite and math.isfinite(self.thrust) and all(map(math.isfinite, self.q_enu_flu_d.tolist())))
 
 
 def thrust_to_attitude(u_p: np.ndarray, yaw_d_rad: float, thrust_min: float, thrust_max: float, tan_tilt_max: float,
@@ -194,6 +194,7 @@ class PositionCascade:
         self._ff = config.position.accel_feedforward
         ka = np.asarray(config.position.accel_feedback, dtype=float)
         self._ka = ka if bool(np.any(ka != 0.0)) else None  # None: eq (18) exactly, no filter
+        self._ka_floats = None if self._ka is None else tuple(np.broadcast_to(ka, (3,)).tolist())
         if self._ka is not None and config.position.gain_unit != "acceleration":  # (companion.config refuses it too)
             raise ValueError("position.accel_feedback != 0 needs gain_unit: acceleration (m_hat K_a a_f)")
         self.accel = VelocityDerivative(config.position.accel_lpf_hz) if self._ka is not None else None
@@ -210,25 +211,40 @@ class PositionCascade:
         ``[e, e_dot, p_d]`` (Sec IV). Adapts (unless ``adapt`` is False) with anti-windup.
         ``v_continuous`` False: ``v_enu_m_s`` does not continue the previous step's velocity (an
         estimator reset, a held VO velocity, a pause): the acceleration filter restarts."""
+        return self.step_floats(as_floats(p_enu_m), as_floats(v_enu_m_s), as_floats(ref.p_enu_m), as_floats(ref.v_enu_m_s),
+                                as_floats(ref.a_enu_m_s2), ref.yaw_enu_rad, dt_s, adapt, v_continuous)
+
+    def step_floats(self, p_enu_m, v_enu_m_s, ref_p_enu_m, ref_v_enu_m_s, ref_a_enu_m_s2, yaw_enu_rad: float,
+                    dt_s: float, adapt: bool = True, v_continuous: bool = True) -> AttitudeTarget:
+        """:meth:`step` with the state and the reference as sequences of 3 Python floats (ENU: m,
+        m/s, m/s^2) and the heading (rad): the control loop's path (companion.daemon.loop), the
+        same arithmetic per axis."""
         sub = self.subsystem
-        out = sub.evaluate(p_enu_m - ref.p_enu_m, v_enu_m_s - ref.v_enu_m_s, ref.p_enu_m)
-        yaw = ref.yaw_enu_rad
-        u = out.u + out.m_hat * ref.a_enu_m_s2 if self._ff else out.u  # deviation: feed-forward (docstring)
+        (px, py, pz), (vx, vy, vz), (rx, ry, rz) = p_enu_m, v_enu_m_s, ref_p_enu_m
+        rvx, rvy, rvz = ref_v_enu_m_s
+        out = sub.evaluate_floats((px - rx, py - ry, pz - rz), (vx - rvx, vy - rvy, vz - rvz), ref_p_enu_m)
+        m_hat = out.m_hat
+        ux, uy, uz = out.u.tolist()
+        if self._ff:  # deviation: feed-forward (docstring)
+            ax, ay, az = ref_a_enu_m_s2
+            ux, uy, uz = ux + m_hat * ax, uy + m_hat * ay, uz + m_hat * az
         a_f = None
         if self._ka is not None:  # deviation: acceleration feedback (docstring), before the limits
-            a_f = self.accel.update(v_enu_m_s, dt_s, v_continuous)
-            u = u - (out.m_hat * self._ka) * a_f
+            fx, fy, fz = self.accel.update_floats((vx, vy, vz), dt_s, v_continuous)
+            kx, ky, kz = self._ka_floats
+            ux, uy, uz = ux - (m_hat * kx) * fx, uy - (m_hat * ky) * fy, uz - (m_hat * kz) * fz
+            a_f = self.accel.a_enu_m_s2  # (fx, fy, fz) as an array (the filter's own: replaced, never mutated)
         roll, pitch, thrust, u_lim, thrust_cmd, tilt_cmd, t_sat, tilt_sat = thrust_to_attitude(
-            u, yaw, self._tmin, self._tmax, self._tan_tilt
+            (ux, uy, uz), yaw_enu_rad, self._tmin, self._tmax, self._tan_tilt
         )
         if adapt:
             sub.adapt(out, dt_s, _HOLD_ALL if t_sat else (_HOLD_XY if tilt_sat else None))
         tgt = _new(AttitudeTarget)  # AttitudeTarget(...) without the frozen per-field __setattr__ (~1.5 us)
         tgt.__dict__.update(
-            q_enu_flu_d=quat_zyx(roll, pitch, yaw), roll_d_rad=roll, pitch_d_rad=pitch, yaw_d_rad=yaw,
-            thrust=thrust, thrust_unit=self.thrust_unit, u_p=u, u_p_limited=u_lim,
+            q_enu_flu_d=quat_zyx(roll, pitch, yaw_enu_rad), roll_d_rad=roll, pitch_d_rad=pitch, yaw_d_rad=yaw_enu_rad,
+            thrust=thrust, thrust_unit=self.thrust_unit, u_p=np.array((ux, uy, uz)), u_p_limited=u_lim,
             thrust_cmd=thrust_cmd, tilt_cmd_rad=tilt_cmd, thrust_saturated=t_sat, tilt_saturated=tilt_sat,
-            saturated=t_sat or tilt_sat, hover_thrust=-float(out.eps_hat[2]), position=out, accel_fb_enu_m_s2=a_f,
+            saturated=t_sat or tilt_sat, hover_thrust=-out.eps_hat[2].item(), position=out, accel_fb_enu_m_s2=a_f,
         )
         return tgt
 
@@ -348,13 +364,14 @@ class AttitudeNeuralFxSMC:
         roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
         yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        rd, pd, yd = euler_d_rad.tolist() if isinstance(euler_d_rad, np.ndarray) else euler_d_rad
-        e = np.array([roll - rd, pitch - pd, (yaw - yd + math.pi) % (2.0 * math.pi) - math.pi])  # yaw wrapped
-        e_dot = np.array(_euler_rates(roll, pitch, *omega_flu_rad_s.tolist()))
+        rd, pd, yd = euler_d = as_floats(euler_d_rad)
+        e = (roll - rd, pitch - pd, (yaw - yd + math.pi) % (2.0 * math.pi) - math.pi)  # yaw wrapped
+        e_dot = _euler_rates(roll, pitch, *as_floats(omega_flu_rad_s))
         if euler_rate_d_rad_s is not None:
-            e_dot = e_dot - euler_rate_d_rad_s
+            (r0, r1, r2), (d0, d1, d2) = e_dot, as_floats(euler_rate_d_rad_s)
+            e_dot = (r0 - d0, r1 - d1, r2 - d2)
         sub = self.subsystem
-        out = sub.evaluate(e, e_dot, np.asarray(euler_d_rad, dtype=float))
+        out = sub.evaluate_floats(e, e_dot, euler_d)
         tau = np.minimum(np.maximum(out.u, self._neg_tmax), self._tmax)  # (np.clip is slower)
         sat = tau != out.u
         if adapt:

@@ -106,6 +106,11 @@ def new_output(u, S, chi, k4, eps_hat, w_norm, max_phi, phi, xi, finite, m_hat) 
 _new = object.__new__
 
 
+def as_floats(x) -> list:
+    """A 3-vector (array or sequence) as Python floats."""
+    return x.tolist() if type(x) is np.ndarray else [float(v) for v in x]
+
+
 def _frozen(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float, copy=True)
     a.setflags(write=False)
@@ -182,7 +187,7 @@ class NeuralFxSMC:
             return 1.0
         if self.batch_size is not None:
             return np.minimum(np.maximum(-self.eps_hat[:, 2], self._hover_lo), self._hover_hi) / G_M_S2
-        return min(max(-float(self.eps_hat[2]), self._hover_lo), self._hover_hi) / G_M_S2
+        return self._gain_scale_of(float(self.eps_hat[2]))
 
     def batch(self, n: int) -> "NeuralFxSMC":
         """``n`` independent copies of this subsystem (same gains and RBF centres, each with this
@@ -195,6 +200,7 @@ class NeuralFxSMC:
         b = object.__new__(NeuralFxSMC)
         b.__dict__.update(self.__dict__)
         b.batch_size = n
+        b._dt_cached, b._gains = None, None
         b._set_state(np.repeat(self.w_hat[None], n, axis=0), np.repeat(self.eps_hat[None], n, axis=0))
         return b
 
@@ -202,7 +208,8 @@ class NeuralFxSMC:
         # w_hat / eps_hat are replaced, never mutated in place: outputs may keep references.
         self.w_hat, self.eps_hat = w_hat, eps_hat
         if self.batch_size is None:
-            self._w_norm = np.sqrt(np.dot(self._ones, w_hat * w_hat))  # |W_hat| per axis (column norms)
+            n2 = np.dot(self._ones, w_hat * w_hat)
+            self._w_norm = np.sqrt(n2, out=n2)  # |W_hat| per axis (column norms)
         else:
             self._w_norm = np.sqrt(np.einsum("nij,nij->nj", w_hat, w_hat))
 
@@ -216,27 +223,43 @@ class NeuralFxSMC:
         S and chi are the formulas of companion.control.surfaces (``nftss``, ``chi``), fused here
         into fewer numpy calls for the loop's speed (tests/control check they agree).
         """
+        if self.batch_size is not None:
+            return self._evaluate_batch(e, e_dot, ref_in)
+        return self.evaluate_floats(as_floats(e), as_floats(e_dot), as_floats(ref_in))
+
+    def evaluate_floats(self, e, e_dot, ref_in) -> NeuralFxSMCOutput:
+        """:meth:`evaluate` of one subsystem, its inputs as sequences of 3 Python floats (the
+        control loop's path: the per-axis law on floats, numpy only for the 70-neuron network and
+        one allocation for the outputs)."""
+        phi = self.rbf.features_of((*e, *e_dot, *ref_in))  # eq (11), network input [e, e_dot, ref] (Sec IV)
+        kw = np.dot(phi, self.w_hat).tolist()  # W_hat^T Phi; k4 = |W_hat^T Phi| (eq 18)
+        eps = self.eps_hat.tolist()
+        m_hat = self._gain_scale_of(eps[2])  # Lambda in (m/s^2)/m -> output unit: m_hat Lambda; 1.0: output unit
+        a0, a1, a2 = self._axis
+        k0, k1, k2 = abs(kw[0]), abs(kw[1]), abs(kw[2])
+        u0, s0, c0, x0 = axis_law(e[0], e_dot[0], k0, eps[0], m_hat, a0, SCALAR)
+        u1, s1, c1, x1 = axis_law(e[1], e_dot[1], k1, eps[1], m_hat, a1, SCALAR)
+        u2, s2, c2, x2 = axis_law(e[2], e_dot[2], k2, eps[2], m_hat, a2, SCALAR)
+        buf = np.array((u0, u1, u2, s0, s1, s2, c0, c1, c2, x0, x1, x2, k0, k1, k2))  # one allocation, five views
+        return new_output(buf[0:3], buf[3:6], buf[6:9], buf[12:15], self.eps_hat, self._w_norm, float(phi.max()), phi,
+                          buf[9:12], math.isfinite(u0 + u1 + u2), m_hat)
+
+    def _gain_scale_of(self, eps_z: float) -> float:
+        if not self._accel:
+            return 1.0
+        return min(max(-eps_z, self._hover_lo), self._hover_hi) / G_M_S2
+
+    def _evaluate_batch(self, e: np.ndarray, e_dot: np.ndarray, ref_in: np.ndarray) -> NeuralFxSMCOutput:
         kappa = np.concatenate((e, e_dot, ref_in), axis=-1)  # network input, Sec IV
         phi = self.rbf.features_raw(kappa)  # eq (11)
-        batch = self.batch_size is not None
-        if batch:
-            ops, ec, edc, k4 = ARRAY, e.T, e_dot.T, np.abs(np.matmul(phi[:, None, :], self.w_hat)[:, 0, :])
-            k4c, epsc = k4.T, self.eps_hat.T
-        else:  # one vehicle: per-axis arithmetic on Python floats (numpy's per-call cost on 3-vectors)
-            ops, ec, edc, k4 = SCALAR, e.tolist(), e_dot.tolist(), np.abs(np.dot(phi, self.w_hat))
-            k4c, epsc = k4.tolist(), self.eps_hat.tolist()
+        k4 = np.abs(np.matmul(phi[:, None, :], self.w_hat)[:, 0, :])
+        ec, edc, k4c, epsc = e.T, e_dot.T, k4.T, self.eps_hat.T
         m_hat = self.gain_scale()  # Lambda in (m/s^2)/m -> output unit: m_hat Lambda (docstring); 1.0: output unit
-        cols = [axis_law(ec[i], edc[i], k4c[i], epsc[i], m_hat, self._axis[i], ops) for i in range(3)]
-        if batch:
-            u, S, chi, xi = (np.stack([c[j] for c in cols], axis=-1) for j in range(4))
-            finite, max_phi = np.isfinite(u).all(axis=-1), phi.max(axis=-1)
-            if not self._accel:
-                m_hat = np.ones(self.batch_size)
-        else:
-            (u0, s0, c0, x0), (u1, s1, c1, x1), (u2, s2, c2, x2) = cols
-            buf = np.array((u0, u1, u2, s0, s1, s2, c0, c1, c2, x0, x1, x2))  # one allocation, four views
-            u, S, chi, xi = buf[0:3], buf[3:6], buf[6:9], buf[9:12]
-            finite, max_phi = math.isfinite(u0 + u1 + u2), float(phi.max())
+        cols = [axis_law(ec[i], edc[i], k4c[i], epsc[i], m_hat, self._axis[i], ARRAY) for i in range(3)]
+        u, S, chi, xi = (np.stack([c[j] for c in cols], axis=-1) for j in range(4))
+        finite, max_phi = np.isfinite(u).all(axis=-1), phi.max(axis=-1)
+        if not self._accel:
+            m_hat = np.ones(self.batch_size)
         return new_output(u, S, chi, k4, self.eps_hat, self._w_norm, max_phi, phi, xi, finite, m_hat)
 
     def adapt(self, out: NeuralFxSMCOutput, dt_s: float, hold: np.ndarray | None = None) -> None:
@@ -250,21 +273,33 @@ class NeuralFxSMC:
             return
         if not out.finite:
             return
-        s_xi = out.S * out.xi
+        S, xi = out.S.tolist(), out.xi.tolist()
+        sx0, sx1, sx2 = S[0] * xi[0], S[1] * xi[1], S[2] * xi[2]  # S^T Xi (Xi diagonal)
         if self._accel:  # learning gains 1/rho in m/s^2 units -> output unit (the leak is a rate: unscaled)
-            s_xi = s_xi * out.m_hat
-        if hold is None:
-            if dt_s != self._dt_cached:  # per-dt gains, cached: the loop's dt rarely changes
-                self._dt_cached = dt_s
-                self._gains = (dt_s * self._w_gain, 1.0 - dt_s * self._w_leak, dt_s * self._eps_gain)
-            g_w, decay, g_eps = self._gains
-        else:
-            g = dt_s * (~np.asarray(hold, dtype=bool))
-            g_w, decay, g_eps = g * self._w_gain, 1.0 - g * self._w_leak, g * self._eps_gain
-        self._set_state(
-            self.w_hat * decay + out.phi[:, None] * (g_w * s_xi),  # eq (19)/(22), W_hat (explicit Euler)
-            self.eps_hat + g_eps * s_xi,  # eq (19)/(22), eps_hat
-        )
+            m = out.m_hat
+            sx0, sx1, sx2 = sx0 * m, sx1 * m, sx2 * m
+        (gw0, gw1, gw2), decay, (ge0, ge1, ge2) = self._gains_of(dt_s, hold)
+        w_new = self.w_hat * decay  # eq (19)/(22): W_hat (1 - dt varsigma / rho1) ...
+        # ... + (dt / rho1) Phi S^T Xi: the outer product as a (neurons, 1) x (1, 3) product (exact: no sums)
+        w_new += np.dot(out.phi[:, None], np.array(((gw0 * sx0, gw1 * sx1, gw2 * sx2),)))
+        e0, e1, e2 = self.eps_hat.tolist()
+        self._set_state(w_new, np.array((e0 + ge0 * sx0, e1 + ge1 * sx1, e2 + ge2 * sx2)))  # eq (19)/(22): eps_hat
+
+    def _gains_of(self, dt_s: float, hold) -> tuple:
+        """``(dt / rho1 per axis, decay 1 - dt varsigma / rho1, dt / rho2 per axis)`` with ``dt`` 0 on
+        held axes, the decay (3,) or one float when the three are equal; cached per hold pattern for
+        the last ``dt_s`` (the loop's rarely changes)."""
+        if dt_s != self._dt_cached:
+            self._dt_cached, self._gains = dt_s, {}
+        key = None if hold is None else tuple(hold.tolist() if type(hold) is np.ndarray else (bool(h) for h in hold))
+        g = self._gains.get(key)
+        if g is None:
+            gd = dt_s * (~np.zeros(3, dtype=bool) if key is None else ~np.asarray(key, dtype=bool))
+            decay = 1.0 - gd * self._w_leak
+            d0, d1, d2 = decay.tolist()
+            g = self._gains[key] = (tuple((gd * self._w_gain).tolist()), d0 if d0 == d1 == d2 else decay,
+                                    tuple((gd * self._eps_gain).tolist()))  # one decay: a scalar (faster, the same products)
+        return g
 
     def _adapt_batch(self, out: NeuralFxSMCOutput, dt_s: float, hold) -> None:
         """:meth:`adapt` over the batch axis: the same laws, per vehicle gains ``dt (1 - hold)``."""

@@ -10,10 +10,15 @@ any input, and is 0.44-0.88 at the start and the end of each Sec IV-A setpoint (
 tests/control/test_rbfn.py).
 
 Features ``phi_j = exp(-|kn - c_j|^2 / (2 h^2))`` use ``|kn - c|^2 = |kn|^2 - 2 c.kn + |c|^2``
-(one 70x9 mat-vec per step).
+(one 70x9 mat-vec per step). One vehicle (`RBFN.features_of`, the control loop's path): the
+normalisation on Python floats and the exponent in one mat-vec of the augmented matrix
+``[C / h^2 | -|c|^2 / (2 h^2) | -1]`` with ``[kn, 1, |kn|^2 / (2 h^2)]``, then one ``exp`` in place
+(the same formula; equal to :meth:`RBFN.features_raw` to rounding, tests/control/test_rbfn.py).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -43,6 +48,10 @@ class RBFN:
         self._cc_over_2h2 = np.einsum("ij,ij->i", self.centres, self.centres) / (2.0 * h2)
         self._inv_2h2 = 1.0 / (2.0 * h2)
         self._inv_scale = 1.0 / np.repeat(np.asarray(params.input_scale, dtype=float), 3)
+        self._inv_scale_floats = tuple(self._inv_scale.tolist())
+        # [C / h^2 | -|c|^2 / (2 h^2) | -1]: eq (11)'s exponent as one mat-vec (`features_of`)
+        self._c_aug = np.ascontiguousarray(np.column_stack(
+            (self._c_over_h2, -self._cc_over_2h2, -np.ones(params.neurons))))
         self.weight_init = float(params.weight_init)
         self.n_out = n_out
 
@@ -53,6 +62,18 @@ class RBFN:
     def features(self, e: np.ndarray, e_dot: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """Phi of eq (11) for inputs ``[e, e_dot, ref]``: ``(neurons,)`` activations in (0, 1]."""
         return self.features_raw(np.concatenate((e, e_dot, ref)))
+
+    def features_of(self, kappa) -> np.ndarray:
+        """Phi of eq (11), ``(neurons,)``, for one raw input ``kappa = [e, e_dot, ref]`` given as 9
+        Python floats (one vehicle: numpy's per-call cost dominates on 9 numbers). A new array."""
+        k0, k1, k2, k3, k4, k5, k6, k7, k8 = kappa
+        s0, s1, s2, s3, s4, s5, s6, s7, s8 = self._inv_scale_floats
+        t = math.tanh
+        n0, n1, n2, n3, n4, n5, n6, n7, n8 = (t(k0 * s0), t(k1 * s1), t(k2 * s2), t(k3 * s3), t(k4 * s4), t(k5 * s5),
+                                              t(k6 * s6), t(k7 * s7), t(k8 * s8))  # normalised inputs
+        kk = n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3 + n4 * n4 + n5 * n5 + n6 * n6 + n7 * n7 + n8 * n8  # |kn|^2
+        phi = np.dot(self._c_aug, np.array((n0, n1, n2, n3, n4, n5, n6, n7, n8, 1.0, kk * self._inv_2h2)))
+        return np.exp(phi, phi)  # eq (11), in place
 
     def features_raw(self, kappa: np.ndarray) -> np.ndarray:
         """Phi of eq (11) for the raw 9-vector ``kappa = [e, e_dot, ref]`` (or (n, 9) -> (n, neurons))."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ import numpy as np
 
 from companion.config import ControllerConfig
 from companion.control.cascade import AttitudeTarget, PositionCascade, Reference
+from companion.control.neural_fxsmc import as_floats
 from companion.daemon.config import DaemonConfig
 from companion.daemon.estimate import EstimateState
 from companion.daemon.wakeup import KINDS, make_waiter
@@ -83,46 +85,55 @@ def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, d
     ``round_to_wire=False``: no rounding (a replay of a log written in JSON, whose float64 inputs
     are what the flight computed with).
     """
+    p, v, rp, rv, ra = (as_floats(a) for a in (est.p_enu_m, est.v_enu_m_s, ref.p_enu_m, ref.v_enu_m_s, ref.a_enu_m_s2))
+    yaw_ref, yaw_vo = ref.yaw_enu_rad, est.yaw_vo_from_mission_rad
     if round_to_wire:
-        p, v, rp, rv, ra = _f32(np.concatenate((est.p_enu_m, est.v_enu_m_s, ref.p_enu_m, ref.v_enu_m_s,
-                                                ref.a_enu_m_s2))).reshape(5, 3)
-        ref = Reference(rp, rv, ra, _f32s(ref.yaw_enu_rad))
-        yaw_vo = _f32s(est.yaw_vo_from_mission_rad)
-    else:
-        p, v, yaw_vo = est.p_enu_m, est.v_enu_m_s, est.yaw_vo_from_mission_rad
-    target = cascade.step(p, v, ref, dt_s, adapt=adapt, v_continuous=v_continuous)
+        r = _f32_floats(*p, *v, *rp, *rv, *ra, yaw_ref, yaw_vo)
+        p, v, rp, rv, ra, yaw_ref, yaw_vo = r[0:3], r[3:6], r[6:9], r[9:12], r[12:15], r[15], r[16]
+    target = cascade.step_floats(p, v, rp, rv, ra, yaw_ref, dt_s, adapt, v_continuous)
     # the one finiteness check: everything the command is built from (rotations of finite unit
     # quaternions stay finite)
     if not (target.finite and math.isfinite(yaw_vo)):
-        return Command(np.full(4, np.nan), math.nan, False, target)
+        return _command(np.full(4, np.nan), math.nan, False, target)
     q = q_ned_frd_yawed(target.q_enu_flu_d, yaw_vo)
-    return Command(_f32(q) if round_to_wire else q, float(target.thrust), True, target)
+    return _command(np.array(_f32_floats(*q) if round_to_wire else q), float(target.thrust), True, target)
 
 
+def _command(q_d_ned_frd: np.ndarray, thrust_norm: float, finite: bool, target: AttitudeTarget) -> Command:
+    """``Command(...)`` without the frozen dataclass' per-field ``__setattr__`` (the same object)."""
+    c = _new(Command)
+    c.__dict__.update(q_d_ned_frd=q_d_ned_frd, thrust_norm=thrust_norm, finite=finite, target=target)
+    return c
+
+
+_new = object.__new__
 _S = math.sqrt(0.5)
 
 
-def q_ned_frd_yawed(q_enu_flu: np.ndarray, yaw_rad: float) -> np.ndarray:
+def q_ned_frd_yawed(q_enu_flu, yaw_rad: float) -> list:
     """``q_ned_frd_from_q_enu_flu(quat_mul(quat_from_euler(0, 0, yaw_rad), q_enu_flu))`` in closed
-    form (companion.frames; equal to rounding, tested): the heading rotation about ENU's z, then
-    NED = ENU rotated 180 deg about (1, 1, 0)/sqrt(2) and FRD = FLU rotated 180 deg about x; scalar
-    part made non-negative, as companion.frames does."""
-    w0, x0, y0, z0 = q_enu_flu.tolist()
+    form (companion.frames; equal to rounding, tested), as 4 floats ``[w, x, y, z]``: the heading
+    rotation about ENU's z, then NED = ENU rotated 180 deg about (1, 1, 0)/sqrt(2) and FRD = FLU
+    rotated 180 deg about x; scalar part made non-negative, as companion.frames does."""
+    w0, x0, y0, z0 = q_enu_flu.tolist() if type(q_enu_flu) is np.ndarray else q_enu_flu
     cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
     w, x, y, z = cy * w0 - sy * z0, cy * x0 - sy * y0, cy * y0 + sy * x0, cy * z0 + sy * w0
     out = [_S * (w + z), _S * (x + y), _S * (x - y), _S * (w - z)]
     if out[0] < 0.0:
         out = [-out[0], -out[1], -out[2], -out[3]]
-    return np.array(out)
+    return out
 
 
-def _f32(a: np.ndarray) -> np.ndarray:
-    """Rounded to float32, kept float64 (control_step's docstring)."""
-    return a.astype(np.float32).astype(np.float64)
+def _f32_floats(*x: float) -> tuple:
+    """The floats rounded to float32 (round to nearest even, as numpy's cast), as Python floats
+    (control_step's docstring). A finite value beyond float32's range becomes +-inf, as in numpy."""
+    try:
+        return _F32[len(x)].unpack(_F32[len(x)].pack(*x))
+    except OverflowError:  # struct refuses what numpy rounds to inf
+        return tuple(np.array(x).astype(np.float32).astype(np.float64).tolist())
 
 
-def _f32s(x: float) -> float:
-    return float(np.float32(x))
+_F32 = {n: struct.Struct(f"<{n}f") for n in (4, 17)}
 
 
 @dataclass

@@ -40,6 +40,7 @@ VERSION = 1
 _HEAD = struct.Struct("<4sBBBBIQ")
 _BODY = struct.Struct("<3d4d3d3df")
 _CRC = struct.Struct("<I")
+_HEAD_BODY = struct.Struct(_HEAD.format + _BODY.format[1:])  # the whole datagram but its crc, in one unpack
 DATAGRAM_SIZE = _HEAD.size + _BODY.size + _CRC.size
 assert DATAGRAM_SIZE == 132
 
@@ -104,25 +105,24 @@ def decode(data: bytes) -> VoSample:
     if len(data) != DATAGRAM_SIZE:
         raise VoDecodeError(f"VIO datagram: size {len(data)} bytes, expected {DATAGRAM_SIZE}")
     (crc,) = _CRC.unpack_from(data, DATAGRAM_SIZE - _CRC.size)
-    if zlib.crc32(data[: DATAGRAM_SIZE - _CRC.size]) != crc:
+    if zlib.crc32(memoryview(data)[: DATAGRAM_SIZE - _CRC.size]) != crc:
         raise VoDecodeError("VIO datagram: crc32 mismatch")
-    magic, version, reset_counter, quality, _flags, seq, t_us = _HEAD.unpack_from(data, 0)
+    magic, version, reset_counter, quality, _flags, seq, t_us, *vals = _HEAD_BODY.unpack_from(data, 0)
     if magic != MAGIC:
         raise VoDecodeError(f"VIO datagram: magic {magic!r}, expected {MAGIC!r}")
     if version != VERSION:
         raise VoDecodeError(f"VIO datagram: version {version}, this build reads {VERSION}")
-    vals = _BODY.unpack_from(data, _HEAD.size)
-    q = np.array(vals[3:7])
-    if np.all(np.isfinite(q)) and not math.isclose(float(np.linalg.norm(q)), 1.0, abs_tol=1e-3):
-        raise VoDecodeError(f"VIO datagram: q_vio_cam norm {np.linalg.norm(q):.6f}, expected 1")
-    return VoSample(
-        seq=seq,
-        capture_time_us=t_us,
-        p_vio_m=np.array(vals[0:3]),
-        q_vio_cam=q,
-        v_vio_m_s=np.array(vals[7:10]),
-        omega_cam_rad_s=np.array(vals[10:13]),
-        reset_counter=reset_counter,
-        quality=-1 if quality == 255 else quality,
-        pose_var_m2=vals[13],
-    )
+    qw, qx, qy, qz = vals[3:7]
+    if math.isfinite(qw) and math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz):
+        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        if not math.isclose(norm, 1.0, abs_tol=1e-3):
+            raise VoDecodeError(f"VIO datagram: q_vio_cam norm {norm:.6f}, expected 1")
+    a = np.array(vals[0:13])  # one allocation; the four vectors are views of it
+    s = _new(VoSample)  # VoSample(...) without the frozen dataclass' per-field __setattr__ (the same object)
+    s.__dict__.update(seq=seq, capture_time_us=t_us, p_vio_m=a[0:3], q_vio_cam=a[3:7], v_vio_m_s=a[7:10],
+                      omega_cam_rad_s=a[10:13], reset_counter=reset_counter, quality=-1 if quality == 255 else quality,
+                      pose_var_m2=vals[13])
+    return s
+
+
+_new = object.__new__

@@ -41,9 +41,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.accel_feedback import VelocityDerivative
-from companion.control.elementwise import ARRAY, SCALAR
+from companion.control.elementwise import ARRAY, SCALAR, as_floats
 from companion.control.params import ControllerConfig
-from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState, as_floats
+from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState
 
 THRUST_UNIT_LABEL = {"newton": "N", "normalized": "normalized"}
 _HOLD_ALL = np.ones(3, dtype=bool)

@@ -48,6 +48,11 @@ ARRAY = SimpleNamespace(
 )
 
 
+def as_floats(x) -> list:
+    """A vector (numpy array or sequence) as a list of Python floats (the single vehicle's path)."""
+    return x.tolist() if type(x) is np.ndarray else [float(v) for v in x]
+
+
 def clamp(ops, x, lo, hi):
     """``min(hi, max(lo, x))`` element-wise (exact in both namespaces)."""
     return ops.minimum(hi, ops.maximum(lo, x))

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.control.elementwise import ARRAY, SCALAR
+from companion.control.elementwise import ARRAY, SCALAR, as_floats
 from companion.control.params import SubsystemParams
 from companion.control.rbfn import RBFN
 
@@ -104,11 +104,6 @@ def new_output(u, S, chi, k4, eps_hat, w_norm, max_phi, phi, xi, finite, m_hat) 
 
 
 _new = object.__new__
-
-
-def as_floats(x) -> list:
-    """A 3-vector (array or sequence) as Python floats."""
-    return x.tolist() if type(x) is np.ndarray else [float(v) for v in x]
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:

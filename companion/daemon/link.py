@@ -32,6 +32,7 @@ import math
 import os
 import re
 import struct
+import sys
 import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -43,8 +44,10 @@ from pymavlink import mavutil  # noqa: E402
 
 from companion.daemon.config import LinkConfig  # noqa: E402 (defaults and limits declared once, there)
 from companion.daemon.link_health import RebootDetector  # noqa: E402
+from companion.daemon.link_tx import AttitudeTargetSender  # noqa: E402
 from companion.daemon.link_rx import RxGuard  # noqa: E402
-from companion.frames import enu_to_ned, flu_to_frd, q_ned_frd_from_q_enu_flu, quat_to_rot  # noqa: E402
+from companion import frames_floats as ff  # noqa: E402
+from companion.control.elementwise import as_floats  # noqa: E402
 from companion.validate import default_of, spec_of  # noqa: E402
 
 mav = mavutil.mavlink
@@ -204,6 +207,7 @@ class Link(RxGuard):
         self.signing = signing
         if signing is not None:
             signing.attach(self.conn.mav)  # sign what we send; refuse unsigned / forged / replayed frames
+        self._attitude_tx = AttitudeTargetSender(self.conn.mav, sys.modules[type(self.conn.mav).__module__])
         self.url = url
         self.target_sysid, self.target_compid = target_sysid, target_compid
         self.clock_ns = clock_ns
@@ -345,14 +349,14 @@ class Link(RxGuard):
         NaN failsafe lands); this is the last line of that rule: a command with a non-finite
         value, a thrust outside [0, 1] or a quaternion that is not unit is refused here, counted in
         ``stats.setpoints_refused``, and nothing goes on the wire."""
-        q = [float(x) for x in q_ned_frd]
+        q = q_ned_frd.tolist() if type(q_ned_frd) is np.ndarray else [float(x) for x in q_ned_frd]
         thrust = float(thrust_norm)
-        if not (all(map(math.isfinite, q)) and math.isfinite(thrust) and 0.0 <= thrust <= 1.0
-                and len(q) == 4 and abs(math.fsum(x * x for x in q) - 1.0) < 1e-3):
+        if not (len(q) == 4 and all(map(math.isfinite, q)) and math.isfinite(thrust) and 0.0 <= thrust <= 1.0
+                and abs(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] - 1.0) < 1e-3):
             self.stats.setpoints_refused += 1
             self.stats.last_error = f"setpoint refused: q={q} thrust={thrust}"
             return False
-        self.conn.mav.set_attitude_target_send(
+        self._attitude_tx.send(  # pymavlink's frame, built without its message objects (companion.daemon.link_tx)
             int((self.clock_ns() - self.t0_ns) // 1_000_000) & 0xFFFFFFFF,
             self.target_sysid, self.target_compid, TYPE_MASK_IGNORE_RATES,
             q, 0.0, 0.0, 0.0, thrust)
@@ -365,17 +369,16 @@ class Link(RxGuard):
         if not force and pose.capture_time_us - self._last_odom_us < self.odometry_period_us:
             return False
         self._last_odom_us = pose.capture_time_us
-        p = enu_to_ned(pose.p_enu_m)
-        q = q_ned_frd_from_q_enu_flu(pose.q_enu_flu)
-        v_frd = flu_to_frd(quat_to_rot(pose.q_enu_flu).T @ pose.v_enu_m_s)
-        w_frd = flu_to_frd(pose.omega_flu_rad_s)
+        (e, n, u), q_enu_flu = as_floats(pose.p_enu_m), as_floats(pose.q_enu_flu)  # on floats (companion.frames_floats)
+        vx, vy, vz = ff.mat_vec(ff.transpose(ff.quat_to_rot(q_enu_flu)), as_floats(pose.v_enu_m_s))  # body FLU
+        wx, wy, wz = as_floats(pose.omega_flu_rad_s)
         pose_cov = [math.nan] * 21
         if math.isfinite(pose_var_m2):
             pose_cov[0] = pose_cov[6] = pose_cov[11] = float(pose_var_m2)
         self.conn.mav.odometry_send(
             int(pose.capture_time_us), mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD,
-            float(p[0]), float(p[1]), float(p[2]), [float(x) for x in q],
-            float(v_frd[0]), float(v_frd[1]), float(v_frd[2]), float(w_frd[0]), float(w_frd[1]), float(w_frd[2]),
+            n, e, -u, list(ff.q_ned_frd_from_q_enu_flu(q_enu_flu)),  # NED position, FRD-in-NED attitude
+            vx, -vy, -vz, wx, -wy, -wz,  # FLU -> FRD
             pose_cov, [math.nan] * 21, pose.reset_counter & 0xFF, mav.MAV_ESTIMATOR_TYPE_VIO,
             max(0, min(100, pose.quality)) if pose.quality >= 0 else 0)
         self.stats.odometry_sent += 1

@@ -29,7 +29,7 @@ import numpy as np
 
 from companion.config import ControllerConfig
 from companion.control.cascade import AttitudeTarget, PositionCascade, Reference
-from companion.control.neural_fxsmc import as_floats
+from companion.control.elementwise import as_floats
 from companion.daemon.config import DaemonConfig
 from companion.daemon.estimate import EstimateState
 from companion.daemon.wakeup import KINDS, make_waiter

@@ -188,7 +188,8 @@ def _geofence(d: Daemon, est: EstimateState, now_ns: int) -> bool:
     if fs.geofence_min_m is None:
         return False
     p = est.p_enu_m
-    if np.any(p < np.array(fs.geofence_min_m)) or np.any(p > np.array(fs.geofence_max_m)):
+    (x, y, z), (x0, y0, z0), (x1, y1, z1) = p.tolist(), fs.geofence_min_m, fs.geofence_max_m  # floats: per-step cost
+    if x < x0 or y < y0 or z < z0 or x > x1 or y > y1 or z > z1:  # (NaN: inside, as before)
         if d.failsafe != Failsafe.GEOFENCE:  # one event per excursion
             d.failsafe = Failsafe.GEOFENCE
             d.event("failsafe_geofence", f"p_enu_m {np.round(p, 2).tolist()} outside "

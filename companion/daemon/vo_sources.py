@@ -23,7 +23,7 @@ position variance from the pose covariance diagonal; converted to ENU/FLU, then 
 mounting is applied. Capture times come mapped onto the companion's clock
 (``companion.daemon.vo_clock``): every sender stamps on its own clock.
 
-`VoGate` rejects NaN/inf, a velocity above ``max_speed_m_s`` and a jump without a reset (never
+`VoGate` (companion.daemon.vo_gate) rejects NaN/inf, a velocity above ``max_speed_m_s`` and a jump without a reset (never
 taken as motion, however long the rejections last: `GateLimits`); a
 reset_counter change is accepted and flagged (the estimate re-bases, see
 ``companion.daemon.estimate``) only with a bounded jump and at a bounded rate. `UdpVoSource` takes
@@ -40,8 +40,9 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from companion import frames_floats as ff
 from companion import vo
-from companion.daemon.config import VoConfig
+from companion.control.elementwise import as_floats
 from companion.frames import (
     frd_to_flu,
     ned_to_enu,
@@ -50,7 +51,7 @@ from companion.frames import (
     quat_to_rot,
     rot_to_quat,
 )
-from companion.validate import default_of
+from companion.daemon.vo_gate import GateLimits, VoGate  # noqa: F401 (re-exported: the gate lived here)
 
 #: VIO world (x forward, y left, z up; read as north-west-up) -> ENU.
 R_ENU_VIO = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -99,7 +100,8 @@ class VoPose:
     pose_var_m2: float = math.nan  # position variance (m^2) from the sender, NaN if unknown
 
     def is_finite(self) -> bool:
-        return vo.all_finite(self.p_enu_m, self.q_enu_flu, self.v_enu_m_s, self.omega_flu_rad_s)
+        return ff.all_finite((*as_floats(self.p_enu_m), *as_floats(self.q_enu_flu), *as_floats(self.v_enu_m_s),
+                              *as_floats(self.omega_flu_rad_s)))
 
     def record(self, accepted: bool, reason: str) -> dict:
         """The /vo MCAP record."""
@@ -134,29 +136,45 @@ def _apply_mount(
 
 
 def pose_from_datagram(sample: vo.VoSample, mount: CameraMount) -> VoPose:
-    """Convert a decoded camera datagram to the vehicle body pose in ENU (NaN passes through)."""
-    if sample.is_finite():
-        R_vio_cam = quat_to_rot(quat_normalize(sample.q_vio_cam))
-        p, R_vio_body, v, w = _apply_mount(sample.p_vio_m, R_vio_cam, sample.v_vio_m_s, sample.omega_cam_rad_s, mount)
-        p_enu, v_enu = R_ENU_VIO @ p, R_ENU_VIO @ v
-        q = rot_to_quat(R_ENU_VIO @ R_vio_body)
+    """Convert a decoded camera datagram to the vehicle body pose in ENU (NaN passes through).
+
+    On Python floats (companion.frames_floats: the same formulas as `_apply_mount` and
+    companion.frames, without numpy's per-call cost on 3-vectors): the camera attitude, the
+    mounting, then ``R_ENU_VIO`` (east = -y_vio, north = x_vio, up = z_vio)."""
+    p, q, v, w = (as_floats(a) for a in (sample.p_vio_m, sample.q_vio_cam, sample.v_vio_m_s, sample.omega_cam_rad_s))
+    if ff.all_finite((*p, *q, *v, *w)):
+        R = ff.quat_to_rot(ff.quat_normalize(q))  # R_vio_cam
+        R_bc, t, identity = _mount_floats(mount)
+        if not identity:  # _apply_mount on floats: body attitude, rate, lever arm
+            R = ff.mat_mul(R, ff.transpose(R_bc))  # R_vio_body
+            w = ff.mat_vec(R_bc, w)
+            lx, ly, lz = ff.mat_vec(R, t)
+            cx, cy, cz = ff.mat_vec(R, ff.cross(w, t))
+            p, v = (p[0] - lx, p[1] - ly, p[2] - lz), (v[0] - cx, v[1] - cy, v[2] - cz)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+        a = np.array((-p[1], p[0], p[2], -v[1], v[0], v[2], *w,
+                      *ff.rot_to_quat((-r10, -r11, -r12, r00, r01, r02, r20, r21, r22))))  # R_ENU_VIO @ ...
     else:
-        nan3 = np.full(3, np.nan)
-        p_enu, v_enu, w, q = nan3, nan3, nan3, np.full(4, np.nan)
-    return VoPose(
-        seq=sample.seq,
-        capture_time_us=sample.capture_time_us,
-        p_enu_m=p_enu,
-        q_enu_flu=q,
-        v_enu_m_s=v_enu,
-        omega_flu_rad_s=w,
-        reset_counter=sample.reset_counter,
-        quality=sample.quality,
-        source="udp",
-        stamp_us=sample.capture_time_us,
-        frame="vio",
-        pose_var_m2=float(sample.pose_var_m2),
-    )
+        a = np.full(13, np.nan)
+    pose = _new(VoPose)  # VoPose(...) without the frozen dataclass' per-field __setattr__ (the same object)
+    pose.__dict__.update(seq=sample.seq, capture_time_us=sample.capture_time_us, p_enu_m=a[0:3], q_enu_flu=a[9:13],
+                         v_enu_m_s=a[3:6], omega_flu_rad_s=a[6:9], reset_counter=sample.reset_counter,
+                         quality=sample.quality, source="udp", stamp_us=sample.capture_time_us, frame="vio",
+                         pose_var_m2=float(sample.pose_var_m2))
+    return pose
+
+
+def _mount_floats(mount: CameraMount) -> tuple:
+    """``(R_body_cam 9-tuple, t_body_cam_m 3-tuple, is the identity)`` of a mount, kept on it."""
+    m = mount.__dict__.get("_floats")
+    if m is None:
+        R, t = tuple(np.asarray(mount.R_body_cam, float).ravel().tolist()), tuple(as_floats(mount.t_body_cam_m))
+        m = (R, t, R == (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0) and t == (0.0, 0.0, 0.0))
+        mount.__dict__["_floats"] = m  # not a field: equality and repr unchanged
+    return m
+
+
+_new = object.__new__
 
 
 # MAV_FRAME values PX4's handle_message_odometry distinguishes.
@@ -250,120 +268,6 @@ def rotate_pose_yaw(pose: VoPose, yaw_rad: float) -> VoPose:
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     q = rot_to_quat(R @ quat_to_rot(pose.q_enu_flu)) if pose.is_finite() else pose.q_enu_flu
     return replace(pose, p_enu_m=R @ pose.p_enu_m, q_enu_flu=q, v_enu_m_s=R @ pose.v_enu_m_s)
-
-
-@dataclass(frozen=True)
-class GateLimits:
-    """What `VoGate` accepts: a pose more than ``max_jump_m + max_speed_m_s * min(dt, jump_dt_max_s)``
-    from where the last accepted pose's velocity puts it needs a reset (``dt``: since that pose; the
-    cap keeps a run of rejected samples from widening the allowance until a jump fits); a velocity
-    above ``max_speed_m_s`` is never accepted; a reset is accepted only with a jump of at most
-    ``reset_max_jump_m`` from the last accepted pose and at least ``reset_min_interval_s`` (capture
-    time) after the previous accepted reset. After a dropout (no pose rejected for a jump since the
-    last accepted one) the vehicle may really have moved: the allowance is then uncapped. Poses that
-    jumped are taken again (``reacquired``) only when the caller allows it (on the ground,
-    disarmed) and they have agreed with each other for ``reacquire_after_s``."""
-
-    max_jump_m: float = default_of(VoConfig, "max_jump_m")  # declared once: vo.gate.* in the daemon config
-    max_speed_m_s: float = default_of(VoConfig, "max_speed_m_s")
-    min_quality: int = 1
-    reset_max_jump_m: float = default_of(VoConfig, "reset_max_jump_m")
-    reset_min_interval_s: float = default_of(VoConfig, "reset_min_interval_s")
-    jump_dt_max_s: float = 0.05
-    reacquire_after_s: float = 1.0
-
-    @staticmethod
-    def of(cfg: VoConfig) -> "GateLimits":
-        """The limits of a daemon config's ``vo.gate``."""
-        return GateLimits(cfg.max_jump_m, cfg.max_speed_m_s, reset_max_jump_m=cfg.reset_max_jump_m,
-                          reset_min_interval_s=cfg.reset_min_interval_s)
-
-
-class VoGate:
-    """Accepts or rejects poses in order. Returns (accepted, reason); reason "reset" marks a re-base.
-
-    A reset_counter change is the sender saying "new VO world": the estimate re-bases and PX4 is
-    told. Since a reset moves the estimate's frame, it is the strongest thing a VO sender can do,
-    so it is bounded: the jump from the last accepted pose (``reset_max_jump_m``), the velocity
-    (``max_speed_m_s``, as for every pose) and the rate (``reset_min_interval_s``). A rejected
-    reset leaves the gate on the old world: later poses of the new world are judged as resets again
-    (accepted once they satisfy the bounds; if they never do, VO goes stale and its failsafe acts).
-    A jump without a reset is never taken as motion (`GateLimits`): in flight VO goes stale and its
-    failsafe lands; on the ground the consistent new poses are ``reacquired`` (reason starts so).
-    """
-
-    def __init__(self, limits: GateLimits = GateLimits()) -> None:
-        self.limits = limits
-        self._last: VoPose | None = None
-        self._last_reset_us: int | None = None
-        self._chain: tuple[int, VoPose] | None = None  # (first capture us, last pose) of agreeing jumped poses
-        self.rejected = 0
-        self.resets_rejected = 0
-        self.jumps_rejected = 0
-        self.reacquired = 0
-
-    def _reject(self, reason: str, reset: bool = False) -> tuple[bool, str]:
-        self.rejected += 1
-        self.resets_rejected += int(reset)
-        return False, reason
-
-    def _allowed_m(self, dt_s: float, capped: bool) -> float:
-        lim = self.limits
-        return lim.max_jump_m + lim.max_speed_m_s * (min(dt_s, lim.jump_dt_max_s) if capped else dt_s)
-
-    def _jumped(self, pose: VoPose, text: str, may_reacquire: bool) -> tuple[bool, str]:
-        """A pose that jumped from the last accepted one: rejected, or (on the ground) reacquired once the
-        jumped poses have agreed with each other for ``reacquire_after_s``."""
-        chain = self._chain
-        if chain is not None:
-            dt_s = (pose.capture_time_us - chain[1].capture_time_us) * 1e-6
-            agrees = dt_s > 0 and float(np.linalg.norm(pose.p_enu_m - chain[1].p_enu_m)) <= self._allowed_m(dt_s, True)
-            chain = (chain[0], pose) if agrees else None
-        self._chain = chain or (pose.capture_time_us, pose)
-        agreed_s = (pose.capture_time_us - self._chain[0]) * 1e-6
-        if may_reacquire and agreed_s >= self.limits.reacquire_after_s:
-            self._last, self._chain = pose, None
-            self.reacquired += 1
-            return True, f"reacquired on the ground after {agreed_s:.2f} s of agreeing poses ({text})"
-        self.jumps_rejected += 1
-        return self._reject(text)
-
-    def check(self, pose: VoPose, may_reacquire: bool = False) -> tuple[bool, str]:
-        """``may_reacquire``: poses that jumped may be taken again (the vehicle is on the ground, disarmed)."""
-        lim = self.limits
-        if not pose.is_finite():
-            return self._reject("non-finite")
-        if 0 <= pose.quality < lim.min_quality:
-            return self._reject(f"quality {pose.quality} < {lim.min_quality}")
-        speed = float(np.linalg.norm(pose.v_enu_m_s))
-        last = self._last
-        reset = last is not None and pose.reset_counter != last.reset_counter
-        if speed > lim.max_speed_m_s:
-            return self._reject(f"velocity {speed:.2f} m/s > max_speed_m_s {lim.max_speed_m_s:g}", reset)
-        if last is not None:
-            dt_s = (pose.capture_time_us - last.capture_time_us) * 1e-6
-            if dt_s <= 0:
-                return self._reject(f"capture time not increasing ({dt_s * 1e3:.1f} ms)", reset)
-            if not reset:
-                p_pred = last.p_enu_m + 0.5 * (last.v_enu_m_s + pose.v_enu_m_s) * dt_s  # where its velocity puts it
-                jump_m = float(np.linalg.norm(pose.p_enu_m - p_pred))
-                allowed_m = self._allowed_m(dt_s, capped=self._chain is not None)
-                if jump_m > allowed_m:
-                    return self._jumped(pose, f"jump {jump_m:.2f} m in {dt_s * 1e3:.0f} ms without reset "
-                                              f"(allowed {allowed_m:.2f} m)", may_reacquire)
-            else:
-                jump_m = float(np.linalg.norm(pose.p_enu_m - last.p_enu_m))
-                if jump_m > lim.reset_max_jump_m:
-                    return self._reject(f"reset with a jump of {jump_m:.2f} m > reset_max_jump_m "
-                                        f"{lim.reset_max_jump_m:g}", True)
-                if self._last_reset_us is not None:
-                    since_s = (pose.capture_time_us - self._last_reset_us) * 1e-6
-                    if since_s < lim.reset_min_interval_s:
-                        return self._reject(f"reset {since_s:.3f} s after the previous one < reset_min_interval_s "
-                                            f"{lim.reset_min_interval_s:g}", True)
-                self._last_reset_us = pose.capture_time_us
-        self._last, self._chain = pose, None
-        return True, "reset" if reset else "ok"
 
 
 class UdpVoSource(asyncio.DatagramProtocol):

@@ -56,3 +56,13 @@ def test_update_weights_hand_value():
     expected = w + dt / rho1 * (np.outer(phi, s_xi) - vs * w)  # eq (19)
     assert out == pytest.approx(expected)
     assert np.all(w == 0.5)  # not modified in place
+
+
+def test_features_of_floats_equal_features_raw():
+    """The single vehicle's path (9 Python floats, the exponent as one augmented mat-vec) is eq (11) to rounding."""
+    net = RBFN(PARAMS, seed=3)
+    rng = np.random.default_rng(0)
+    for kappa in [rng.normal(scale=s, size=9) for s in (0.01, 1.0, 30.0) for _ in range(20)]:
+        phi = net.features_of(kappa.tolist())
+        assert phi.shape == (70,)
+        np.testing.assert_allclose(phi, net.features_raw(kappa), rtol=1e-13, atol=0)

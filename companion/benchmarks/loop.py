@@ -225,7 +225,7 @@ def run(args) -> dict:
         t0 = time.perf_counter_ns()
         pose = pose_from_datagram(vo.decode(datagrams[i % len(datagrams)]), mount)
         t1 = time.perf_counter_ns()
-        d.on_pose(replace(pose, capture_time_us=time.monotonic_ns() // 1000))
+        d.on_pose(pose.with_capture_time(time.monotonic_ns() // 1000))  # as the daemon re-stamps (vo_intake)
         t2 = time.perf_counter_ns()
         d._step(seq, deadline_ns or time.monotonic_ns(), period_s)
         if parts is not None:

@@ -118,10 +118,11 @@ def thrust_to_attitude(u_p: np.ndarray, yaw_d_rad: float, thrust_min: float, thr
     ``ops = ARRAY`` (companion.control.elementwise): a batch, ``u_p`` (n, 3), ``yaw_d_rad`` (n,):
     the same arithmetic over the batch axis, every output with it.
     """
-    if ops.array:
-        ux, uy, uz = u_p[:, 0], u_p[:, 1], u_p[:, 2]
-    else:
-        ux, uy, uz = float(u_p[0]), float(u_p[1]), float(u_p[2])
+    if not ops.array:  # one vehicle: the same arithmetic on floats, without the namespace's indirections
+        roll, pitch, thrust, lim, thrust_cmd, tilt_cmd, thrust_sat, tilt_sat = thrust_to_attitude_floats(
+            float(u_p[0]), float(u_p[1]), float(u_p[2]), yaw_d_rad, thrust_min, thrust_max, tan_tilt_max)
+        return roll, pitch, thrust, np.array(lim), thrust_cmd, tilt_cmd, thrust_sat, tilt_sat
+    ux, uy, uz = u_p[:, 0], u_p[:, 1], u_p[:, 2]
     h = ops.hypot(ux, uy)
     thrust_cmd = ops.sqrt(h * h + uz * uz)
     tilt_cmd = ops.atan2(h, uz)
@@ -147,6 +148,34 @@ def thrust_to_attitude(u_p: np.ndarray, yaw_d_rad: float, thrust_min: float, thr
         lim = (roll, roll, thrust)
     u_lim = np.stack(np.broadcast_arrays(*lim), axis=-1) if ops.array else np.array(lim)
     return roll, pitch, thrust, u_lim, thrust_cmd, tilt_cmd, thrust_sat, tilt_sat
+
+
+def thrust_to_attitude_floats(ux: float, uy: float, uz: float, yaw_d_rad: float, thrust_min: float, thrust_max: float,
+                              tan_tilt_max: float):
+    """:func:`thrust_to_attitude` of one vehicle on floats, term by term the ``SCALAR`` arithmetic
+    (tests/control/test_batch.py: equal to the ``ARRAY`` path); ``u_limited`` as a 3-tuple."""
+    h = math.hypot(ux, uy)
+    thrust_cmd = math.sqrt(h * h + uz * uz)
+    tilt_cmd = math.atan2(h, uz)
+    uz_l = max(uz, 0.0)
+    h_max = uz_l * tan_tilt_max
+    tilt_sat = h > h_max
+    if tilt_sat:  # shrink the horizontal part to the tilt limit
+        f = h_max / h
+        ux, uy, h = ux * f, uy * f, h_max
+    u1 = math.sqrt(h * h + uz_l * uz_l)  # u1 = |u_p|
+    thrust = min(max(u1, thrust_min), thrust_max)
+    thrust_sat = thrust != u1 or uz < 0.0  # a downward command too
+    if u1 > 0.0:
+        sy, cy = math.sin(yaw_d_rad), math.cos(yaw_d_rad)
+        roll = math.asin(max(-1.0, min(1.0, (ux * sy - uy * cy) / u1)))  # Sec III roll_d
+        pitch = math.atan2(ux * cy + uy * sy, uz_l)  # Sec III pitch_d
+        f = thrust / u1
+        lim = (ux * f, uy * f, uz_l * f)
+    else:
+        roll = pitch = 0.0 * thrust
+        lim = (roll, roll, thrust)
+    return roll, pitch, thrust, lim, thrust_cmd, tilt_cmd, thrust_sat, tilt_sat
 
 
 def quat_zyx_components(roll_rad, pitch_rad, yaw_rad, ops=SCALAR):
@@ -234,15 +263,15 @@ class PositionCascade:
             kx, ky, kz = self._ka_floats
             ux, uy, uz = ux - (m_hat * kx) * fx, uy - (m_hat * ky) * fy, uz - (m_hat * kz) * fz
             a_f = self.accel.a_enu_m_s2  # (fx, fy, fz) as an array (the filter's own: replaced, never mutated)
-        roll, pitch, thrust, u_lim, thrust_cmd, tilt_cmd, t_sat, tilt_sat = thrust_to_attitude(
-            (ux, uy, uz), yaw_enu_rad, self._tmin, self._tmax, self._tan_tilt
-        )
+        roll, pitch, thrust, (lx, ly, lz), thrust_cmd, tilt_cmd, t_sat, tilt_sat = thrust_to_attitude_floats(
+            ux, uy, uz, yaw_enu_rad, self._tmin, self._tmax, self._tan_tilt)
+        uu = np.array((ux, uy, uz, lx, ly, lz))  # u_p and u_p_limited: one allocation
         if adapt:
             sub.adapt(out, dt_s, _HOLD_ALL if t_sat else (_HOLD_XY if tilt_sat else None))
         tgt = _new(AttitudeTarget)  # AttitudeTarget(...) without the frozen per-field __setattr__ (~1.5 us)
         tgt.__dict__.update(
             q_enu_flu_d=quat_zyx(roll, pitch, yaw_enu_rad), roll_d_rad=roll, pitch_d_rad=pitch, yaw_d_rad=yaw_enu_rad,
-            thrust=thrust, thrust_unit=self.thrust_unit, u_p=np.array((ux, uy, uz)), u_p_limited=u_lim,
+            thrust=thrust, thrust_unit=self.thrust_unit, u_p=uu[0:3], u_p_limited=uu[3:6],
             thrust_cmd=thrust_cmd, tilt_cmd_rad=tilt_cmd, thrust_saturated=t_sat, tilt_saturated=tilt_sat,
             saturated=t_sat or tilt_sat, hover_thrust=-out.eps_hat[2].item(), position=out, accel_fb_enu_m_s2=a_f,
         )

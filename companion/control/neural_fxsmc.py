@@ -229,7 +229,8 @@ class NeuralFxSMC:
         phi = self.rbf.features_of((*e, *e_dot, *ref_in))  # eq (11), network input [e, e_dot, ref] (Sec IV)
         kw = np.dot(phi, self.w_hat).tolist()  # W_hat^T Phi; k4 = |W_hat^T Phi| (eq 18)
         eps = self.eps_hat.tolist()
-        m_hat = self._gain_scale_of(eps[2])  # Lambda in (m/s^2)/m -> output unit: m_hat Lambda; 1.0: output unit
+        # Lambda in (m/s^2)/m -> output unit: m_hat Lambda (class docstring); 1.0: output unit
+        m_hat = min(max(-eps[2], self._hover_lo), self._hover_hi) / G_M_S2 if self._accel else 1.0
         a0, a1, a2 = self._axis
         k0, k1, k2 = abs(kw[0]), abs(kw[1]), abs(kw[2])
         u0, s0, c0, x0 = axis_law(e[0], e_dot[0], k0, eps[0], m_hat, a0, SCALAR)
@@ -286,6 +287,8 @@ class NeuralFxSMC:
         the last ``dt_s`` (the loop's rarely changes)."""
         if dt_s != self._dt_cached:
             self._dt_cached, self._gains = dt_s, {}
+        elif hold is None and None in self._gains:  # the loop's usual case
+            return self._gains[None]
         key = None if hold is None else tuple(hold.tolist() if type(hold) is np.ndarray else (bool(h) for h in hold))
         g = self._gains.get(key)
         if g is None:

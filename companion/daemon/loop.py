@@ -85,7 +85,8 @@ def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, d
     ``round_to_wire=False``: no rounding (a replay of a log written in JSON, whose float64 inputs
     are what the flight computed with).
     """
-    p, v, rp, rv, ra = (as_floats(a) for a in (est.p_enu_m, est.v_enu_m_s, ref.p_enu_m, ref.v_enu_m_s, ref.a_enu_m_s2))
+    p, v, rp, rv, ra = (as_floats(est.p_enu_m), as_floats(est.v_enu_m_s), as_floats(ref.p_enu_m), as_floats(ref.v_enu_m_s),
+                        as_floats(ref.a_enu_m_s2))
     yaw_ref, yaw_vo = ref.yaw_enu_rad, est.yaw_vo_from_mission_rad
     if round_to_wire:
         r = _f32_floats(*p, *v, *rp, *rv, *ra, yaw_ref, yaw_vo)

@@ -312,7 +312,7 @@ class VoClock:
         off = self.offset_us(now_us)
         drift = math.nan if self.kind == "identity" else (
             self.timesync.drift_ppm if self._timesync_ok() else self.one_way.drift_ppm)
-        lat = float(np.mean(self._latency)) if self._latency else math.nan
+        lat = sum(self._latency) / len(self._latency) if self._latency else math.nan  # (int us: an exact sum)
         fin = lambda x, k=1.0: round(x * k, 6) if math.isfinite(x) else None  # noqa: E731
         return {
             "clock": self.kind,

@@ -137,7 +137,7 @@ class VoIntake:
     def datagram(self, pose: VoPose, arrival_us: int) -> tuple[VoPose, str]:
         """A camera datagram's pose with its capture time mapped (identity for ``vo.udp.clock: monotonic``)."""
         mapped, event = self.clock.map(int(pose.capture_time_us), arrival_us)
-        return replace(pose, capture_time_us=mapped), event
+        return pose.with_capture_time(mapped), event
 
     # ------------------------------------------------------------------ where
     def needs_alignment(self, pose: VoPose) -> bool:

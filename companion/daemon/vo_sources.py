@@ -103,6 +103,13 @@ class VoPose:
         return ff.all_finite((*as_floats(self.p_enu_m), *as_floats(self.q_enu_flu), *as_floats(self.v_enu_m_s),
                               *as_floats(self.omega_flu_rad_s)))
 
+    def with_capture_time(self, capture_time_us: int) -> "VoPose":
+        """``replace(self, capture_time_us=...)`` without the frozen dataclass' per-field ``__setattr__``."""
+        pose = _new(VoPose)
+        pose.__dict__.update(self.__dict__)
+        pose.__dict__["capture_time_us"] = int(capture_time_us)
+        return pose
+
     def record(self, accepted: bool, reason: str) -> dict:
         """The /vo MCAP record."""
         return {

@@ -150,17 +150,20 @@ def pose_from_datagram(sample: vo.VoSample, mount: CameraMount) -> VoPose:
     mounting, then ``R_ENU_VIO`` (east = -y_vio, north = x_vio, up = z_vio)."""
     p, q, v, w = (as_floats(a) for a in (sample.p_vio_m, sample.q_vio_cam, sample.v_vio_m_s, sample.omega_cam_rad_s))
     if ff.all_finite((*p, *q, *v, *w)):
-        R = ff.quat_to_rot(ff.quat_normalize(q))  # R_vio_cam
+        qw, qx, qy, qz = ff.quat_normalize(q)  # camera FLU in the VIO world
         R_bc, t, identity = _mount_floats(mount)
-        if not identity:  # _apply_mount on floats: body attitude, rate, lever arm
-            R = ff.mat_mul(R, ff.transpose(R_bc))  # R_vio_body
+        if identity:  # body = camera: q_enu = q(R_ENU_VIO) * q_vio, R_ENU_VIO = +90 deg about z
+            c = ff.S_HALF
+            q_enu = ff.quat_normalize((c * (qw - qz), c * (qx - qy), c * (qx + qy), c * (qw + qz)))
+        else:  # _apply_mount on floats: body attitude, rate, lever arm
+            R = ff.mat_mul(ff.quat_to_rot((qw, qx, qy, qz)), ff.transpose(R_bc))  # R_vio_body
             w = ff.mat_vec(R_bc, w)
             lx, ly, lz = ff.mat_vec(R, t)
             cx, cy, cz = ff.mat_vec(R, ff.cross(w, t))
             p, v = (p[0] - lx, p[1] - ly, p[2] - lz), (v[0] - cx, v[1] - cy, v[2] - cz)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-        a = np.array((-p[1], p[0], p[2], -v[1], v[0], v[2], *w,
-                      *ff.rot_to_quat((-r10, -r11, -r12, r00, r01, r02, r20, r21, r22))))  # R_ENU_VIO @ ...
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+            q_enu = ff.rot_to_quat((-r10, -r11, -r12, r00, r01, r02, r20, r21, r22))  # R_ENU_VIO @ R_vio_body
+        a = np.array((-p[1], p[0], p[2], -v[1], v[0], v[2], *w, *q_enu))  # R_ENU_VIO @ p, @ v
     else:
         a = np.full(13, np.nan)
     pose = _new(VoPose)  # VoPose(...) without the frozen dataclass' per-field __setattr__ (the same object)

@@ -81,6 +81,7 @@ class Daemon(Inputs, Checkpointing):
         self.step_errors = 0
         self.heartbeat_ok = True
         self.mode = Mode.SHADOW if cfg.shadow else Mode.IDLE
+        self.px4_has_it = False  # taken_over because PX4 took the vehicle: nothing streamed (modes.px4_took_it)
         self.failsafe = Failsafe.NONE
         self.ref_source: Any = None  # object with reference(t_s)
         self.ref_t0_ns = 0
@@ -131,6 +132,7 @@ class Daemon(Inputs, Checkpointing):
             self.event("mode", f"{self.mode} -> {mode}: {why}")
             self.mode = Mode(mode)
             self.mode_t0_ns = self.clock_ns()
+        self.px4_has_it = False  # set again by modes._px4_takes_it; any other transition ends it
 
     # ------------------------------------------------------------------ preflight
     async def read_params(self) -> dict[str, float]:
@@ -212,7 +214,7 @@ class Daemon(Inputs, Checkpointing):
 
     def flies_our_stream(self) -> bool:
         """Is PX4 flying the daemon's stream (companion.daemon.modes.flies_our_stream)?"""
-        return modes.flies_our_stream(self.mode, self.link is not None and self.link.vehicle.in_offboard)
+        return modes.flies_our_stream(self.mode, self.link is not None and self.link.vehicle.in_offboard, self.px4_has_it)
 
     def _guarded_step(self, seq: int, deadline_ns: int, period_s: float) -> None:
         """One loop, never raising into the scheduler: an exception in a step (a bug, an OS error)
@@ -243,7 +245,7 @@ class Daemon(Inputs, Checkpointing):
                 self.event("vehicle_heartbeat_back" if link_ok else "vehicle_heartbeat_lost",
                            f"no HEARTBEAT for more than {self.cfg.failsafe.heartbeat_timeout_s:g} s" if not link_ok else "")
         self.deadline_miss_pct = modes.deadline_miss_pct(self, t_start)  # every step: the deadline failsafe's window
-        controlling = self.mode in CONTROLLING
+        controlling = self.mode in CONTROLLING and not self.px4_has_it  # PX4 has it: nothing streamed
         # the pilot flies in taken_over: PX4's own failsafes apply, the daemon only streams; but if the
         # pilot switches back to OFFBOARD, PX4 flies that stream, so the daemon's failsafes apply again
         blocked = self.flies_our_stream() and modes.failsafes(self, est, t_start)
@@ -274,7 +276,8 @@ class Daemon(Inputs, Checkpointing):
             ref = Reference.hold(est.p_enu_m, ref.yaw_enu_rad)
         self._last_ref = ref
         v = self.link.vehicle
-        adapt = (self.mode == Mode.ENGAGED and v.in_offboard and v.armed and self.failsafe == Failsafe.NONE) or (
+        adapt = (self.mode == Mode.ENGAGED and v.in_offboard and v.armed and self.failsafe == Failsafe.NONE
+                 and modes.vehicle_silent_s(self) <= modes.ADAPT_SILENCE_S) or (
             self.mode == Mode.SHADOW and self.cfg.shadow_adapt)
         cmd = control_step(self.cascade, est, ref, 1.0 / self.cfg.rate_hz, adapt,
                            self.v_continuity.check(seq, est.resets, hold))

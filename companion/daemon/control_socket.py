@@ -234,6 +234,7 @@ class ControlSocket(ControlServer):
         return {
             "mode": d.mode,
             "failsafe": d.failsafe,
+            "px4_has_it": d.px4_has_it,  # taken_over because PX4 took the vehicle (its failsafe): nothing streamed
             "vehicle_mode": v.mode if v else "UNKNOWN",
             "armed": bool(v and v.armed),
             "in_offboard": bool(v and v.in_offboard),

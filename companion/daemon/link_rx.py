@@ -22,6 +22,7 @@ A mixin of `companion.daemon.link.Link` (it uses the link's ``conn``, ``stats``,
 from __future__ import annotations
 
 import asyncio
+import math
 import socket
 import time
 from collections import deque
@@ -54,6 +55,7 @@ class RxGuard:
         self.on_event = None  # (kind, detail) -> None: the daemon's event log
         self._foreign_events = EventLimiter()
         self.seq_loss = SeqLoss()  # the vehicle's frames: recent loss (link_quality)
+        self.vehicle_rx_t_s = -math.inf  # when the last frame of the vehicle's ids arrived (monotonic s; modes: silence)
         self._pending: deque = deque()  # parsed, not yet handled (a datagram of many frames)
         self._resume_scheduled = False
 
@@ -153,7 +155,9 @@ class RxGuard:
 
     def _count_vehicle_seq(self, seq: int) -> None:
         """Loss from the vehicle's sequence numbers (`SeqLoss`: windowed, duplicates and reordering apart)."""
-        kind = self.seq_loss.frame(seq, self.clock_ns() * 1e-9)
+        now_s = self.clock_ns() * 1e-9
+        self.vehicle_rx_t_s = now_s
+        kind = self.seq_loss.frame(seq, now_s)
         if kind != "duplicate":
             self.stats.vehicle_msgs += 1
         if kind == "duplicate":

@@ -8,8 +8,12 @@ passive       found the vehicle armed at start: never takes over until told
 shadow        computes and records, sends nothing
 engaging      streams setpoints, requests OFFBOARD, arms for a take-off
 engaged       flying
-taken_over    the pilot left OFFBOARD: bumpless setpoints keep streaming, adaptation frozen,
-              re-engage only on request
+taken_over    the vehicle left the daemon's hands, adaptation frozen, re-engage only on request.
+              ``px4_has_it`` False: the pilot left OFFBOARD for a manual mode, bumpless
+              setpoints keep streaming. True: PX4 took the vehicle (it switched to an AUTO mode,
+              e.g. its offboard-loss Land, or the link was silent longer than PX4's offboard
+              timeout): nothing is streamed, since a fresh stream would end PX4's failsafe
+              and PX4 would fly OFFBOARD again by itself (see `px4_took_it`)
 landing       LAND commanded, nothing streamed
 ============  ==========================================================================
 
@@ -25,6 +29,7 @@ episode, and acts as configured in ``failsafe:`` (docs/daemon.md).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from enum import Enum
 from typing import TYPE_CHECKING, Callable
@@ -72,15 +77,74 @@ class Failsafe(str, Enum):
     __format__ = str.__format__
 
 
-#: Modes in which the daemon streams setpoints.
+#: Modes in which the daemon streams setpoints (taken_over: only while not ``px4_has_it``).
 CONTROLLING = frozenset({Mode.ENGAGING, Mode.ENGAGED, Mode.TAKEN_OVER})
 
+#: PX4's COM_OF_LOSS_T default (s), used until the parameter is read (preflight requires <= 1 s).
+COM_OF_LOSS_T_DEFAULT_S = 1.0
+#: No MAVLink frame from the vehicle for longer than this share of PX4's COM_OF_LOSS_T while PX4 flies
+#: (or may fly) the daemon's stream: the daemon cannot see PX4's mode and assumes its setpoints were lost
+#: too, so PX4 has switched (or is about to switch) to its offboard-loss action. The share is below 1 so
+#: that the daemon has stopped streaming before PX4's own timeout ends: when the link comes back, no
+#: setpoint of the daemon ends PX4's failsafe (commander/failsafe/failsafe.cpp, the mode fallback is
+#: added with framework.h's default ClearCondition::WhenConditionClears: a fresh stream clears it and PX4
+#: flies OFFBOARD again by itself, its user intended mode never having changed).
+SILENCE_SHARE = 0.8
+#: No frame from the vehicle for longer than this (s): adaptation pauses (the vehicle may not be getting the
+#: commands the controller would learn from: a 3 s silence under PX4's Land wound eps_hat up and the vehicle,
+#: back in OFFBOARD on the bumpless stream, climbed to the geofence, CI 2026-12-17 05:2x UTC on main).
+ADAPT_SILENCE_S = 0.1
 
-def flies_our_stream(mode: Mode, in_offboard: bool) -> bool:
+
+def flies_our_stream(mode: Mode, in_offboard: bool, px4_has_it: bool = False) -> bool:
     """Is PX4 flying the daemon's setpoint stream? Engaging/engaged, or taken over while the pilot
     has switched back to OFFBOARD (then PX4 flies the bumpless stream). While the pilot flies
-    (taken over, not in OFFBOARD) PX4's own failsafes apply and the daemon's do not."""
+    (taken over, not in OFFBOARD) PX4's own failsafes apply and the daemon's do not; nor once PX4
+    took the vehicle (``px4_has_it``: the daemon streams nothing)."""
+    if px4_has_it:
+        return False
     return mode in (Mode.ENGAGING, Mode.ENGAGED) or (mode == Mode.TAKEN_OVER and in_offboard)
+
+
+def silence_limit_s(d: Daemon) -> float:
+    """How long the vehicle may be silent while PX4 flies the daemon's stream (`SILENCE_SHARE`), s."""
+    return SILENCE_SHARE * float(d.link.params.get("COM_OF_LOSS_T", COM_OF_LOSS_T_DEFAULT_S))
+
+
+def vehicle_silent_s(d: Daemon) -> float:
+    """Seconds since the last MAVLink frame of the vehicle's ids (0 before the first one)."""
+    rx_t_s = d.link.vehicle_rx_t_s
+    return d.link.now_s() - rx_t_s if math.isfinite(rx_t_s) else 0.0
+
+
+def px4_took_it(d: Daemon, auto_modes: bool = True) -> str | None:
+    """Has PX4 taken the vehicle from the daemon (why), or None? Judged while PX4 flies (or may fly)
+    the daemon's stream:
+
+    - the vehicle's link silent longer than `silence_limit_s`: PX4's offboard loss (COM_OF_LOSS_T ->
+      COM_OBL_RC_ACT) has fired or will before the daemon could see it;
+    - PX4 reports an AUTO mode (Land, Hold, RTL; Descend is AUTO.LAND on the wire): its failsafe (the
+      preflight allows only Land or Hold as COM_OBL_RC_ACT) or a ground station's command. A pilot's
+      takeover goes to a manual mode (sticks: Position) and is not this. Not while engaging
+      (``auto_modes`` False: the vehicle waits in Hold until it switches to OFFBOARD).
+    """
+    silent_s = vehicle_silent_s(d)
+    if silent_s > silence_limit_s(d):
+        return (f"no MAVLink from the vehicle for {silent_s:.2f} s (> {SILENCE_SHARE:g} x COM_OF_LOSS_T): PX4's "
+                f"offboard-loss failsafe has the vehicle")
+    v = d.link.vehicle
+    if auto_modes and v.mode.startswith("AUTO."):
+        return f"PX4 switched to {v.mode} by itself (a failsafe) or by a ground station"
+    return None
+
+
+def _px4_takes_it(d: Daemon, why: str) -> None:
+    """PX4 has the vehicle: taken_over with ``px4_has_it`` (nothing streamed) until disarmed or ``engage``."""
+    d.set_mode(Mode.TAKEN_OVER, why)
+    d.px4_has_it = True  # (after set_mode, which clears it)
+    d.pending_mission, d.takeoff = None, None
+    d.event("px4_has_vehicle", f"{why}; streaming stopped (a fresh stream would end PX4's failsafe), "
+                               f"adaptation frozen, re-engage only on engage")
 
 
 # --------------------------------------------------------------------- transitions
@@ -88,7 +152,10 @@ def _engaging(d: Daemon, now_ns: int, est: EstimateState) -> None:
     v = d.link.vehicle
     in_mode_s = (now_ns - d.mode_t0_ns) * 1e-9
     since_req_s = (now_ns - d.last_request_ns) * 1e-9
-    if in_mode_s > d.cfg.engage_stream_s + ENGAGE_TIMEOUT_S:
+    why = px4_took_it(d, auto_modes=False) if v.armed else None
+    if why is not None:
+        _px4_takes_it(d, why)
+    elif in_mode_s > d.cfg.engage_stream_s + ENGAGE_TIMEOUT_S:
         d.set_mode(Mode.IDLE if not v.armed else Mode.TAKEN_OVER,
                    f"engage failed: vehicle still {v.mode}, {'armed' if v.armed else 'disarmed'} after "
                    f"{in_mode_s:.0f} s (its STATUSTEXT says why)")
@@ -109,8 +176,11 @@ def _engaging(d: Daemon, now_ns: int, est: EstimateState) -> None:
 
 def _engaged(d: Daemon, now_ns: int, est: EstimateState) -> None:
     v = d.link.vehicle
+    why = px4_took_it(d)
     if not v.armed:
         d.set_mode(Mode.IDLE, "vehicle disarmed")
+    elif why is not None:
+        _px4_takes_it(d, why)
     elif not v.in_offboard:
         d.set_mode(Mode.TAKEN_OVER, f"vehicle left OFFBOARD for {v.mode}: bumpless setpoints, adaptation frozen")
     elif d.takeoff is not None:
@@ -134,6 +204,16 @@ def _until_disarmed(d: Daemon, now_ns: int, est: EstimateState) -> None:
         d.set_mode(Mode.IDLE, "vehicle disarmed")
 
 
+def _taken_over(d: Daemon, now_ns: int, est: EstimateState) -> None:
+    v = d.link.vehicle
+    if not v.armed:
+        d.set_mode(Mode.IDLE, "vehicle disarmed")
+    elif not d.px4_has_it and v.in_offboard:  # the pilot handed back to OFFBOARD: PX4 flies the bumpless stream
+        why = px4_took_it(d)
+        if why is not None:
+            _px4_takes_it(d, why)
+
+
 def _landing(d: Daemon, now_ns: int, est: EstimateState) -> None:
     v = d.link.vehicle
     if not v.armed:
@@ -151,7 +231,7 @@ TRANSITIONS: dict[Mode, Callable[[Daemon, int, EstimateState], None]] = {
     Mode.IDLE: _idle,
     Mode.ENGAGING: _engaging,
     Mode.ENGAGED: _engaged,
-    Mode.TAKEN_OVER: _until_disarmed,
+    Mode.TAKEN_OVER: _taken_over,
     Mode.PASSIVE: _until_disarmed,
     Mode.LANDING: _landing,
 }

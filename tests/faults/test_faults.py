@@ -47,9 +47,10 @@ def _cases(soak: bool):
 
 @pytest.mark.parametrize("name", list(_cases(soak=False)))
 def test_fault_outcome(measured, name):
-    r = measured[0][name]
-    assert at_least(r.outcome, BY_NAME[name].expected), (
-        f"{name}: {r.outcome}, expected {BY_NAME[name].expected} or better: {r.detail}")
+    r, case = measured[0][name], BY_NAME[name]
+    if case.exact:
+        assert r.outcome == case.expected, f"{name}: {r.outcome}, expected exactly {case.expected}: {r.detail}"
+    assert at_least(r.outcome, case.expected), f"{name}: {r.outcome}, expected {case.expected} or better: {r.detail}"
 
 
 def test_every_case_measured_and_the_faults_were_injected(measured):

@@ -153,6 +153,15 @@ def test_arming_and_offboard_loss_chain_follow_px4():
     ap.update(2.2, e, False)  # COM_OF_LOSS_T (1 s) passed: Hold wanted, Hold cannot run -> Land
     assert cmdr.failsafe_action == Action.LAND and cmdr.nav == Nav.AUTO_LAND
     assert any("Failsafe" in t for t in texts)
+    # while the signal is lost OFFBOARD cannot run: DO_SET_MODE to it is refused while armed
+    # (UserModeIntention::change, canRun); the user intended mode stays OFFBOARD throughout
+    assert cmdr.request_mode(2.3, Nav.OFFBOARD) == MAV_RESULT_TEMPORARILY_REJECTED
+    assert cmdr.user_mode == Nav.OFFBOARD
+    # the setpoints come back: the mode fallback clears by itself (failsafe.cpp checkStateAndMode adds it
+    # with framework.h's default ClearCondition::WhenConditionClears): PX4 flies OFFBOARD again, no command
+    cmdr.set_offboard(2.4, kind="attitude", q_d_enu_flu=np.array([1.0, 0, 0, 0]), thrust_norm=0.5)
+    ap.update(2.41, e, False)
+    assert cmdr.failsafe_action == Action.NONE and cmdr.nav == Nav.OFFBOARD and cmdr.user_mode == Nav.OFFBOARD
 
 
 def test_config_errors_name_key_and_range():

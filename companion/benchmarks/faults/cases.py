@@ -43,6 +43,28 @@ def proxy_fault(route: str, kind: str, duration_s: float | None, **args):
     return run
 
 
+def link_silence(duration_s: float):
+    """A case: the MAVLink link silent both ways for longer than PX4's COM_OF_LOSS_T. Precise outcome:
+    PX4's offboard-loss Land carried to touchdown, the daemon handing the vehicle to PX4 during the
+    silence (taken_over, ``px4_has_it``: nothing streamed) and never taking it back. A Land that the
+    returning stream ended (PX4 in OFFBOARD again without an ``engage``) is not survived: the daemon
+    overrode PX4's failsafe (commander/failsafe: the mode fallback clears when the signal is fresh)."""
+    inner = proxy_fault("link", "silence", duration_s)
+
+    def run(rig: Rig, name: str) -> Result:
+        r = inner(rig, name)
+        t_on = r.window[0] if r.window else time.monotonic_ns()
+        handed = [s.t_ns for s in rig.dsince(t_on) if s.data["mode"] == "taken_over" and s.data.get("px4_has_it")]
+        if r.outcome == FAILED_SAFE and r.extra.get("interludes"):
+            r.outcome, r.detail = NOT_SURVIVED, "PX4's failsafe Land ended by the daemon's returning stream: " + r.detail
+        elif r.outcome == FAILED_SAFE and not handed:
+            r.outcome, r.detail = NOT_SURVIVED, "landed, but the daemon never handed the vehicle to PX4: " + r.detail
+        elif handed:
+            r.detail += f"; daemon taken_over (PX4 has it) {(handed[0] - t_on) * 1e-9:.2f} s after the onset"
+        return r
+    return run
+
+
 def repeated(route: str, kind: str, duration_s: float, times: int, **args):
     """A soak case: the same fault ``times`` times, each judged; the worst outcome and recovery."""
     single = proxy_fault(route, kind, duration_s, **args)

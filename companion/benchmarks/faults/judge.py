@@ -78,6 +78,17 @@ def landing_seen(rig, t0_ns: int) -> bool:
         s.data["mode"] == "landing" for s in rig.dsince(t0_ns))
 
 
+def failsafe_during(rig, t_on_ns: int) -> str | None:
+    """A PX4 Land/Descend between the fault's onset and now that has ended already (the ground truth's
+    history: ``watch`` starts when the fault is over, and a failsafe Land that the returning link cleared
+    within a sample or two is not in the latest sample), or None."""
+    seen = [s for s in rig.since(t_on_ns) if s.data["nav_state"] in LANDING_NAV]
+    if not seen or rig.samples[-1].data["nav_state"] in LANDING_NAV:
+        return None
+    return (f"{seen[0].data['nav_state']} from {(seen[0].t_ns - t_on_ns) * 1e-9:.1f} s to "
+            f"{(seen[-1].t_ns - t_on_ns) * 1e-9:.1f} s after the onset, then back in {rig.samples[-1].data['nav_state']}")
+
+
 def watch(rig, name: str, anchor: np.ndarray, t_on_ns: int, *, tol_m: float = 0.2, dev_m: float = 0.5,
           land_dev_m: float = 1.5, hold_s: float = 1.0, guard_s: float = 40.0, after_ns: int | None = None) -> Result:
     """After a fault (its onset ``t_on_ns``; recovery counted from ``after_ns``, default the onset):
@@ -85,7 +96,7 @@ def watch(rig, name: str, anchor: np.ndarray, t_on_ns: int, *, tol_m: float = 0.
     after_ns = t_on_ns if after_ns is None else after_ns
     deadline = time.monotonic() + guard_s
     window_start: int | None = None
-    interludes: list[str] = []
+    interludes: list[str] = [interlude] if (interlude := failsafe_during(rig, t_on_ns)) else []
     while True:
         rig.stack.check_alive()
         s = rig.samples[-1]

@@ -28,6 +28,7 @@ class Case:
     flight: bool = True  # needs the vehicle hovering under the daemon (else: runs wherever the last case left it)
     soak: bool = False
     part_of: str | None = None
+    exact: bool = False  # the outcome must be ``expected`` itself, not better (a better one would hide a fault)
 
 
 CASES: tuple[Case, ...] = (
@@ -69,11 +70,10 @@ CASES: tuple[Case, ...] = (
     Case("geofence_reference", "a setpoint 3 m outside the geofence uploaded in flight", SURVIVED,
          c.geofence_reference),
     Case("vo_dropout_3s", "no VIO datagrams for 3 s", FAILED_SAFE, c.proxy_fault("vo", "silence", 3.0)),
-    Case("link_silence_3s", "link silent both ways for 3 s", FAILED_SAFE, c.proxy_fault("link", "silence", 3.0),
-         xfail=("seen both ways: failed safe (landed, 22.5 s, faults branch alone) and, on the merged tree "
-                "(2026-12-16 23:53 UTC), 'recovered, but strayed 1.42 m (> 0.5 m) from its hover point': PX4's "
-                "offboard loss and the daemon's return after the silence not yet understood"),
-         xfail_strict=False),
+    # failed safe by PX4's offboard-loss Land to touchdown: the daemon hands the vehicle to PX4 after 0.8 x
+    # COM_OF_LOSS_T of silence and streams nothing until an engage, so the returning link cannot end PX4's
+    # failsafe (it would: the mode fallback clears when the setpoints are fresh, PX4 flies OFFBOARD again)
+    Case("link_silence_3s", "link silent both ways for 3 s", FAILED_SAFE, c.link_silence(3.0), exact=True),
     Case("daemon_sigterm", "SIGTERM to the daemon in flight", FAILED_SAFE, c.sigterm),
     Case("daemon_sigkill", "SIGKILL to the daemon in flight", FAILED_SAFE, c.sigkill),
     Case("daemon_restart", "the restart after the SIGKILL, by the unit's Restart=/RestartSec=", SURVIVED, None,

@@ -91,8 +91,9 @@ COM_OF_LOSS_T_DEFAULT_S = 1.0
 #: flies OFFBOARD again by itself, its user intended mode never having changed).
 SILENCE_SHARE = 0.8
 #: No frame from the vehicle for longer than this (s): adaptation pauses (the vehicle may not be getting the
-#: commands the controller would learn from: a 3 s silence under PX4's Land wound eps_hat up and the vehicle,
-#: back in OFFBOARD on the bumpless stream, climbed to the geofence, CI 2026-12-17 05:2x UTC on main).
+#: commands the controller would learn from; in the CI run of 2026-12-17 ~05:25 UTC on main, after a 3 s
+#: silence under PX4's Land the vehicle, back in OFFBOARD on the bumpless stream, climbed to the geofence
+#: top: adaptation wound up during the silence is the likely cause, not checked in the records).
 ADAPT_SILENCE_S = 0.1
 
 

@@ -48,6 +48,7 @@ from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, Neura
 THRUST_UNIT_LABEL = {"newton": "N", "normalized": "normalized"}
 _HOLD_ALL = np.ones(3, dtype=bool)
 _HOLD_XY = np.array([True, True, False])
+_HOLD_XY_T = _HOLD_XY[:, None]  # (3, 1): a batch, axis-major
 _new = object.__new__
 
 
@@ -122,7 +123,7 @@ def thrust_to_attitude(u_p: np.ndarray, yaw_d_rad: float, thrust_min: float, thr
         roll, pitch, thrust, lim, thrust_cmd, tilt_cmd, thrust_sat, tilt_sat = thrust_to_attitude_floats(
             float(u_p[0]), float(u_p[1]), float(u_p[2]), yaw_d_rad, thrust_min, thrust_max, tan_tilt_max)
         return roll, pitch, thrust, np.array(lim), thrust_cmd, tilt_cmd, thrust_sat, tilt_sat
-    ux, uy, uz = u_p[:, 0], u_p[:, 1], u_p[:, 2]
+    ux, uy, uz = np.ascontiguousarray(u_p.T)  # contiguous (n,) columns: numpy's vector loops
     h = ops.hypot(ux, uy)
     thrust_cmd = ops.sqrt(h * h + uz * uz)
     tilt_cmd = ops.atan2(h, uz)
@@ -319,26 +320,34 @@ class PositionCascadeBatch:
         self.n, self.thrust_unit = n, single.thrust_unit
         self._tmin, self._tmax, self._tan_tilt = single._tmin, single._tmax, single._tan_tilt
         self._ff, self._ka = single._ff, single._ka
+        # K_a as a (3, 1) column: the batch computes axis-major, (3, n) (neural_fxsmc_batch)
+        self._ka_t = None if self._ka is None else np.broadcast_to(self._ka, (3,)).reshape(3, 1).copy()
         self.accel = VelocityDerivative(single.config.position.accel_lpf_hz) if self._ka is not None else None
         self.subsystem = single.subsystem.batch(n)
 
     def step(self, p_enu_m, v_enu_m_s, ref_p_enu_m, ref_v_enu_m_s, ref_a_enu_m_s2, yaw_enu_rad, dt_s: float,
              adapt: bool = True) -> AttitudeTargetBatch:
         """One position step of every vehicle: positions, velocities and the reference (n, 3) (ENU,
-        m, m/s, m/s^2), headings (n,) (rad). As :meth:`PositionCascade.step` row by row."""
+        m, m/s, m/s^2), headings (n,) (rad). As :meth:`PositionCascade.step` row by row. Computed
+        axis-major ((3, n) arrays, one contiguous vector loop per numpy call); the outputs with
+        the batch axis first (views)."""
         sub = self.subsystem
-        out = sub.evaluate(p_enu_m - ref_p_enu_m, v_enu_m_s - ref_v_enu_m_s, ref_p_enu_m)
-        u = out.u + out.m_hat[:, None] * ref_a_enu_m_s2 if self._ff else out.u  # deviation: feed-forward
-        if self._ka is not None:  # deviation: acceleration feedback, before the limits
-            u = u - (out.m_hat[:, None] * self._ka) * self.accel.update(v_enu_m_s, dt_s)
+        T = np.ascontiguousarray
+        p_t, v_t, rp_t = T(p_enu_m.T), T(v_enu_m_s.T), T(ref_p_enu_m.T)
+        out = sub.evaluate_t(p_t - rp_t, v_t - T(ref_v_enu_m_s.T), rp_t)
+        m_hat, u = out.m_hat, out.u.T
+        if self._ff:  # deviation: feed-forward
+            u = u + m_hat * T(ref_a_enu_m_s2.T)
+        if self._ka is not None:  # deviation: acceleration feedback, before the limits (the filter on (3, n))
+            u = u - (m_hat * self._ka_t) * self.accel.update(v_t, dt_s)
         roll, pitch, thrust, _, thrust_cmd, _, t_sat, tilt_sat = thrust_to_attitude(
-            u, yaw_enu_rad, self._tmin, self._tmax, self._tan_tilt, ARRAY)
+            u.T, yaw_enu_rad, self._tmin, self._tmax, self._tan_tilt, ARRAY)
         if adapt:  # anti-windup per vehicle: thrust clamped -> no axis adapts; tilt limited -> x, y do not
-            sub.adapt(out, dt_s, t_sat[:, None] | (tilt_sat[:, None] & _HOLD_XY))
+            sub.adapt_t(out, dt_s, t_sat | (tilt_sat & _HOLD_XY_T))
         q = quat_zyx_components(roll, pitch, yaw_enu_rad, ARRAY)
         finite = out.finite & np.isfinite(thrust) & np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(q[2]) & np.isfinite(q[3])
-        return AttitudeTargetBatch(q, roll, pitch, np.broadcast_to(yaw_enu_rad, roll.shape), thrust, self.thrust_unit, u,
-                                   thrust_cmd, t_sat | tilt_sat, -out.eps_hat[:, 2], out, finite)
+        return AttitudeTargetBatch(q, roll, pitch, np.broadcast_to(yaw_enu_rad, roll.shape), thrust, self.thrust_unit, u.T,
+                                   thrust_cmd, t_sat | tilt_sat, -out.eps_hat.T[2], out, finite)
 
 
 def _euler_rates(roll: float, pitch: float, wx: float, wy: float, wz: float) -> tuple[float, float, float]:

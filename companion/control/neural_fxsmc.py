@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.control.elementwise import ARRAY, SCALAR, as_floats
+from companion.control.elementwise import SCALAR, as_floats
 from companion.control.params import SubsystemParams
 from companion.control.rbfn import RBFN
 
@@ -180,8 +180,6 @@ class NeuralFxSMC:
         A batch (:meth:`batch`): an (N,) array."""
         if not self._accel:
             return 1.0
-        if self.batch_size is not None:
-            return np.minimum(np.maximum(-self.eps_hat[:, 2], self._hover_lo), self._hover_hi) / G_M_S2
         return self._gain_scale_of(float(self.eps_hat[2]))
 
     def batch(self, n: int) -> "NeuralFxSMC":
@@ -189,24 +187,17 @@ class NeuralFxSMC:
         one's adaptive state), stepped at once: the same equations over a leading batch axis
         (``e``, ``e_dot``, ``ref_in`` (n, 3); ``w_hat`` (n, neurons, 3), ``eps_hat`` (n, 3)).
         What the batch simulator (sitl_mock.world.batch) flies; a batch of one equals the single
-        subsystem to rounding (tests/control/test_batch.py)."""
-        if not (isinstance(n, int) and n >= 1):
-            raise ValueError(f"batch size n = {n!r}: an integer >= 1")
-        b = object.__new__(NeuralFxSMC)
-        b.__dict__.update(self.__dict__)
-        b.batch_size = n
-        b._dt_cached, b._gains = None, None
-        b._set_state(np.repeat(self.w_hat[None], n, axis=0), np.repeat(self.eps_hat[None], n, axis=0))
-        return b
+        subsystem to rounding (tests/control/test_batch.py). The batch's arithmetic and memory
+        layout: companion.control.neural_fxsmc_batch."""
+        from companion.control.neural_fxsmc_batch import NeuralFxSMCBatch  # noqa: PLC0415 (imports this module)
+
+        return NeuralFxSMCBatch(self, n)
 
     def _set_state(self, w_hat: np.ndarray, eps_hat: np.ndarray) -> None:
         # w_hat / eps_hat are replaced, never mutated in place: outputs may keep references.
         self.w_hat, self.eps_hat = w_hat, eps_hat
-        if self.batch_size is None:
-            n2 = np.dot(self._ones, w_hat * w_hat)
-            self._w_norm = np.sqrt(n2, out=n2)  # |W_hat| per axis (column norms)
-        else:
-            self._w_norm = np.sqrt(np.einsum("nij,nij->nj", w_hat, w_hat))
+        n2 = np.dot(self._ones, w_hat * w_hat)
+        self._w_norm = np.sqrt(n2, out=n2)  # |W_hat| per axis (column norms)
 
     # -- control ---------------------------------------------------------------------------
     def evaluate(self, e: np.ndarray, e_dot: np.ndarray, ref_in: np.ndarray) -> NeuralFxSMCOutput:
@@ -218,8 +209,6 @@ class NeuralFxSMC:
         S and chi are the formulas of companion.control.surfaces (``nftss``, ``chi``), fused here
         into fewer numpy calls for the loop's speed (tests/control check they agree).
         """
-        if self.batch_size is not None:
-            return self._evaluate_batch(e, e_dot, ref_in)
         return self.evaluate_floats(as_floats(e), as_floats(e_dot), as_floats(ref_in))
 
     def evaluate_floats(self, e, e_dot, ref_in) -> NeuralFxSMCOutput:
@@ -245,28 +234,12 @@ class NeuralFxSMC:
             return 1.0
         return min(max(-eps_z, self._hover_lo), self._hover_hi) / G_M_S2
 
-    def _evaluate_batch(self, e: np.ndarray, e_dot: np.ndarray, ref_in: np.ndarray) -> NeuralFxSMCOutput:
-        kappa = np.concatenate((e, e_dot, ref_in), axis=-1)  # network input, Sec IV
-        phi = self.rbf.features_raw(kappa)  # eq (11)
-        k4 = np.abs(np.matmul(phi[:, None, :], self.w_hat)[:, 0, :])
-        ec, edc, k4c, epsc = e.T, e_dot.T, k4.T, self.eps_hat.T
-        m_hat = self.gain_scale()  # Lambda in (m/s^2)/m -> output unit: m_hat Lambda (docstring); 1.0: output unit
-        cols = [axis_law(ec[i], edc[i], k4c[i], epsc[i], m_hat, self._axis[i], ARRAY) for i in range(3)]
-        u, S, chi, xi = (np.stack([c[j] for c in cols], axis=-1) for j in range(4))
-        finite, max_phi = np.isfinite(u).all(axis=-1), phi.max(axis=-1)
-        if not self._accel:
-            m_hat = np.ones(self.batch_size)
-        return new_output(u, S, chi, k4, self.eps_hat, self._w_norm, max_phi, phi, xi, finite, m_hat)
-
     def adapt(self, out: NeuralFxSMCOutput, dt_s: float, hold: np.ndarray | None = None) -> None:
         """Apply the update laws (eq 19/22) for the step that produced ``out`` (explicit Euler).
 
         ``hold``: optional (3,) bool mask of axes whose adaptation is frozen (saturated output);
         a batch: (n, 3). Nothing happens when ``out.finite`` is False (per vehicle in a batch).
         """
-        if self.batch_size is not None:
-            self._adapt_batch(out, dt_s, hold)
-            return
         if not out.finite:
             return
         S, xi = out.S.tolist(), out.xi.tolist()
@@ -298,24 +271,6 @@ class NeuralFxSMC:
             g = self._gains[key] = (tuple((gd * self._w_gain).tolist()), d0 if d0 == d1 == d2 else decay,
                                     tuple((gd * self._eps_gain).tolist()))  # one decay: a scalar (faster, the same products)
         return g
-
-    def _adapt_batch(self, out: NeuralFxSMCOutput, dt_s: float, hold) -> None:
-        """:meth:`adapt` over the batch axis: the same laws, per vehicle gains ``dt (1 - hold)``."""
-        n = self.batch_size
-        keep = np.zeros((n, 3), dtype=bool) if hold is None else np.asarray(hold, dtype=bool)
-        with np.errstate(invalid="ignore", over="ignore"):
-            s_xi = out.S * out.xi
-            if self._accel:
-                s_xi = s_xi * out.m_hat[:, None]
-            g = dt_s * (~keep)
-            g_w, decay, g_eps = g * self._w_gain, 1.0 - g * self._w_leak, g * self._eps_gain
-            w_new = self.w_hat * decay[:, None, :] + out.phi[:, :, None] * (g_w * s_xi)[:, None, :]  # eq (19)/(22)
-            eps_new = self.eps_hat + g_eps * s_xi  # eq (19)/(22)
-        ok = out.finite
-        if not ok.all():  # a non-finite output never enters that vehicle's state
-            w_new = np.where(ok[:, None, None], w_new, self.w_hat)
-            eps_new = np.where(ok[:, None], eps_new, self.eps_hat)
-        self._set_state(w_new, eps_new)
 
     def step(self, e, e_dot, ref_in, dt_s: float, adapt: bool = True, hold=None) -> NeuralFxSMCOutput:
         """:meth:`evaluate` then (if ``adapt``) :meth:`adapt`. Returns the evaluated output."""

@@ -84,6 +84,16 @@ class RBFN:
         kk = np.einsum("ni,ni->n", kn, kn)[:, None]
         return np.exp(np.matmul(kn, self._c_over_h2.T) - (self._cc_over_2h2 + kk * self._inv_2h2))  # eq (11)
 
+    def features_t(self, kappa_t: np.ndarray) -> np.ndarray:
+        """Phi of eq (11) for a batch given axis-major: ``kappa_t`` (9, n) -> (neurons, n) (the
+        batch simulator's layout, companion.control.neural_fxsmc_batch); column k equals
+        :meth:`features_raw` of ``kappa_t[:, k]`` to rounding (the sum |kn|^2 in another order)."""
+        kn = np.tanh(kappa_t * self._inv_scale[:, None])
+        kk = np.einsum("in,in->n", kn, kn)
+        z = np.dot(self._c_over_h2, kn)  # (neurons, n)
+        z -= self._cc_over_2h2[:, None] + kk * self._inv_2h2  # the exponent of eq (11), the same subtraction
+        return np.exp(z, out=z)  # eq (11)
+
 
 def update_weights(w: np.ndarray, phi: np.ndarray, s_xi: np.ndarray, gain, varsigma: float) -> np.ndarray:
     """One explicit-Euler step of ``W_dot = (1/rho1)(Phi S^T Xi - varsigma W)`` (eq 19 / 22).

@@ -186,35 +186,45 @@ class _Batched(_Controllers):
                 r.p_enu_m, r.v_enu_m_s, r.a_enu_m_s2, r.yaw_enu_rad)
 
     def step(self):
-        K, F, S, vo = self.K, self.w.F, self.w.S, self.vo_rows
+        K, F, S, vo, n = self.K, self.w.F, self.w.S, self.vo_rows, self.n
         live = S[:, K.DONE] == 0
-        p_obs, v_obs = F[:, K.OBS:K.OBS + 3].copy(), F[:, K.OBS + 3:K.OBS + 6].copy()
-        if len(vo):
-            p_obs[vo], v_obs[vo] = F[vo, K.VOP:K.VOP + 3], F[vo, K.VOP + 3:K.VOP + 6]
+        if len(vo) == n:  # every vehicle reads VO (the family's sweep): views, no copy or gather
+            p_obs, v_obs = F[:, K.VOP:K.VOP + 3], F[:, K.VOP + 3:K.VOP + 6]
+        else:
+            p_obs, v_obs = F[:, K.OBS:K.OBS + 3].copy(), F[:, K.OBS + 3:K.OBS + 6].copy()
+            if len(vo):
+                p_obs[vo], v_obs[vo] = F[vo, K.VOP:K.VOP + 3], F[vo, K.VOP + 3:K.VOP + 6]
         with np.errstate(all="ignore"):
             tg = self.pos.step(p_obs, v_obs, self.ref_p, self.ref_v, self.ref_a, self.ref_yaw, self.pos_dt)
         if not self.options.network:
             self.pos.subsystem._set_state(np.zeros_like(self.pos.subsystem.w_hat), self.pos.subsystem.eps_hat)
-        thr, qd, self.unit = tg.thrust, np.stack(tg.q_enu_flu_d, axis=-1), tg.thrust_unit
+        thr, (q0, q1, q2, q3), self.unit = tg.thrust, tg.q_enu_flu_d, tg.thrust_unit
         self.tg = tg
         thrust_n = thr.copy() if self.newton else thrust_n_from_norm(thr, self.max_t, self.thr_fac, np.minimum, np.maximum)
         bad = ~np.isfinite(thrust_n)
-        S[:, K.NFIN] += bad & live
-        thrust_n[bad] = 0.0
+        if bad.any():
+            S[:, K.NFIN] += bad & live
+            thrust_n[bad] = 0.0
         if self.prev_thrust is not None:
-            self.tv_thrust += np.where(live, np.abs(thr - self.prev_thrust), 0.0)
+            dthr = np.abs(thr - self.prev_thrust)
+            self.tv_thrust += dthr if live.all() else np.where(live, dthr, 0.0)
         self.prev_thrust = thr
-        qn = np.sqrt((qd * qd).sum(axis=1))
+        qn = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         ok = np.isfinite(qn) & (qn >= 1e-12)
-        if not ok[live].all():
+        if not ok.all() and not ok[live].all():
+            qd = np.stack((q0, q1, q2, q3), axis=-1)
             raise ValueError(f"quaternion {qd[live & ~ok][0].tolist()} has no usable norm")
-        F[:, K.THR], F[:, K.QD:K.QD + 4], self.w.ref_p[:] = thrust_n, qd, self.ref_p
+        F[:, K.THR] = thrust_n
+        QD = K.QD
+        F[:, QD], F[:, QD + 1], F[:, QD + 2], F[:, QD + 3] = q0, q1, q2, q3
+        self.w.ref_p[:] = self.ref_p
 
     def record(self, row):
         tg, rec, rec1 = self.tg, self.rec, self.rec1
         d = tg.position
         rec["pr"][row] = self.ref_p
-        rec["eud"][row] = np.stack((tg.roll_d_rad, tg.pitch_d_rad, tg.yaw_d_rad), -1)
+        eud = rec["eud"][row]
+        eud[:, 0], eud[:, 1], eud[:, 2] = tg.roll_d_rad, tg.pitch_d_rad, tg.yaw_d_rad
         rec["S"][row], rec["eps"][row], rec["wn"][row] = d.S, d.eps_hat, d.w_norm
         rec1["thr"][row], rec1["thrc"][row], rec1["thrn"][row] = tg.thrust, tg.thrust_cmd, self.w.F[:, self.K.THR]
         rec1["hov"][row], rec1["sat"][row] = tg.hover_thrust, tg.saturated

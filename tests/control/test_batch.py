@@ -81,3 +81,32 @@ def test_thrust_to_attitude_array_equals_scalar_including_edge_cases():
         one = thrust_to_attitude(u[i], float(yaw[i]), 0.05, 0.9, np.tan(np.radians(35)))
         for a, b in zip(arr, one):
             assert np.max(np.abs(np.asarray(a, float)[i] - np.asarray(b, float))) < TOL
+
+
+def test_batch_state_round_trips_and_a_non_finite_row_keeps_its_state():
+    cfg = load_controller_config(VEHICLE_YAML)
+    n = 37  # long enough for numpy's vector loops over the batch axis (and a remainder)
+    batch = NeuralFxSMC(cfg.position).batch(n)
+    rng = np.random.default_rng(11)
+    w = rng.normal(0.0, 0.1, batch.w_hat.shape)
+    eps = rng.normal(0.0, 0.1, (n, 3))
+    batch._set_state(w, eps)  # what the simulator does with network=False (internal layout: axis-major)
+    assert np.array_equal(batch.w_hat, w) and np.array_equal(batch.eps_hat, eps)
+    assert np.max(np.abs(batch._w_norm - np.sqrt((w * w).sum(axis=1)))) < TOL
+    singles = [NeuralFxSMC(cfg.position) for _ in range(n)]
+    for i, s in enumerate(singles):
+        s._set_state(w[i].copy(), eps[i].copy())
+    e, e_dot, ref, hold = _inputs(rng, 20, n)
+    e[5, 3, 0] = np.nan  # vehicle 3 at step 5: no adaptation for it, the others adapt
+    for k in range(20):
+        w_before = batch.w_hat.copy()
+        out = batch.step(e[k], e_dot[k], ref[k], 0.01, hold=hold[k])
+        for i in (0, 3, 17, 36):
+            o = singles[i].step(e[k, i], e_dot[k, i], ref[k, i], 0.01, hold=hold[k, i])
+            assert out.finite[i] == o.finite
+            assert np.max(np.abs(batch.w_hat[i] - singles[i].w_hat)) < TOL
+            assert np.max(np.abs(batch.eps_hat[i] - singles[i].eps_hat)) < TOL
+            assert np.max(np.abs(out.u[i] - o.u), initial=0.0) < TOL or not o.finite
+        if k == 5:
+            assert not out.finite[3] and np.array_equal(batch.w_hat[3], w_before[3])
+            assert not np.array_equal(batch.w_hat[0], w_before[0])

@@ -41,14 +41,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.accel_feedback import VelocityDerivative
-from companion.control.elementwise import ARRAY, SCALAR, as_floats
+from companion.control.elementwise import SCALAR, as_floats
 from companion.control.params import ControllerConfig
 from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState
 
 THRUST_UNIT_LABEL = {"newton": "N", "normalized": "normalized"}
 _HOLD_ALL = np.ones(3, dtype=bool)
 _HOLD_XY = np.array([True, True, False])
-_HOLD_XY_T = _HOLD_XY[:, None]  # (3, 1): a batch, axis-major
 _new = object.__new__
 
 
@@ -184,7 +183,8 @@ def quat_zyx_components(roll_rad, pitch_rad, yaw_rad, ops=SCALAR):
     cr, sr = ops.cos(0.5 * roll_rad), ops.sin(0.5 * roll_rad)
     cp, sp = ops.cos(0.5 * pitch_rad), ops.sin(0.5 * pitch_rad)
     cy, sy = ops.cos(0.5 * yaw_rad), ops.sin(0.5 * yaw_rad)
-    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    crcp, srsp, srcp, crsp = cr * cp, sr * sp, sr * cp, cr * sp  # (each product once; the same values)
+    q = (crcp * cy + srsp * sy, srcp * cy - crsp * sy, crsp * cy + srcp * sy, crcp * sy - srsp * cy)
     neg = q[0] < 0.0
     return tuple(ops.where(neg, -c, c) for c in q) if ops.any(neg) else q
 
@@ -284,70 +284,12 @@ class PositionCascade:
     def restore(self, state: NeuralFxSMCState) -> None:
         self.subsystem.restore(state)
 
-    def batch(self, n: int) -> "PositionCascadeBatch":
+    def batch(self, n: int):
         """``n`` copies of this cascade (its gains, limits and current adaptive state) stepped at
         once over a leading batch axis (:class:`PositionCascadeBatch`)."""
+        from companion.control.cascade_batch import PositionCascadeBatch  # noqa: PLC0415 (imports this module)
+
         return PositionCascadeBatch(self, n)
-
-
-@dataclass(frozen=True)
-class AttitudeTargetBatch:
-    """:class:`AttitudeTarget` of a batch: every field with the leading batch axis (n,) / (n, 3);
-    ``q_enu_flu_d`` as 4 components (each (n,)). ``finite``: (n,) bool."""
-
-    q_enu_flu_d: tuple
-    roll_d_rad: np.ndarray
-    pitch_d_rad: np.ndarray
-    yaw_d_rad: np.ndarray
-    thrust: np.ndarray
-    thrust_unit: str
-    u_p: np.ndarray
-    thrust_cmd: np.ndarray
-    saturated: np.ndarray
-    hover_thrust: np.ndarray
-    position: NeuralFxSMCOutput
-    finite: np.ndarray
-
-
-class PositionCascadeBatch:
-    """:meth:`PositionCascade.step` for ``n`` vehicles at once: the same subsystem
-    (``NeuralFxSMC.batch``), the same Sec III conversion and limits (``thrust_to_attitude`` with
-    ``ARRAY``), the same anti-windup per vehicle and the same deviations (feed-forward,
-    acceleration feedback on (n, 3) velocities). A batch of one equals the single cascade to
-    rounding (tests/control/test_batch.py). Build with :meth:`PositionCascade.batch`."""
-
-    def __init__(self, single: PositionCascade, n: int):
-        self.n, self.thrust_unit = n, single.thrust_unit
-        self._tmin, self._tmax, self._tan_tilt = single._tmin, single._tmax, single._tan_tilt
-        self._ff, self._ka = single._ff, single._ka
-        # K_a as a (3, 1) column: the batch computes axis-major, (3, n) (neural_fxsmc_batch)
-        self._ka_t = None if self._ka is None else np.broadcast_to(self._ka, (3,)).reshape(3, 1).copy()
-        self.accel = VelocityDerivative(single.config.position.accel_lpf_hz) if self._ka is not None else None
-        self.subsystem = single.subsystem.batch(n)
-
-    def step(self, p_enu_m, v_enu_m_s, ref_p_enu_m, ref_v_enu_m_s, ref_a_enu_m_s2, yaw_enu_rad, dt_s: float,
-             adapt: bool = True) -> AttitudeTargetBatch:
-        """One position step of every vehicle: positions, velocities and the reference (n, 3) (ENU,
-        m, m/s, m/s^2), headings (n,) (rad). As :meth:`PositionCascade.step` row by row. Computed
-        axis-major ((3, n) arrays, one contiguous vector loop per numpy call); the outputs with
-        the batch axis first (views)."""
-        sub = self.subsystem
-        T = np.ascontiguousarray
-        p_t, v_t, rp_t = T(p_enu_m.T), T(v_enu_m_s.T), T(ref_p_enu_m.T)
-        out = sub.evaluate_t(p_t - rp_t, v_t - T(ref_v_enu_m_s.T), rp_t)
-        m_hat, u = out.m_hat, out.u.T
-        if self._ff:  # deviation: feed-forward
-            u = u + m_hat * T(ref_a_enu_m_s2.T)
-        if self._ka is not None:  # deviation: acceleration feedback, before the limits (the filter on (3, n))
-            u = u - (m_hat * self._ka_t) * self.accel.update(v_t, dt_s)
-        roll, pitch, thrust, _, thrust_cmd, _, t_sat, tilt_sat = thrust_to_attitude(
-            u.T, yaw_enu_rad, self._tmin, self._tmax, self._tan_tilt, ARRAY)
-        if adapt:  # anti-windup per vehicle: thrust clamped -> no axis adapts; tilt limited -> x, y do not
-            sub.adapt_t(out, dt_s, t_sat | (tilt_sat & _HOLD_XY_T))
-        q = quat_zyx_components(roll, pitch, yaw_enu_rad, ARRAY)
-        finite = out.finite & np.isfinite(thrust) & np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(q[2]) & np.isfinite(q[3])
-        return AttitudeTargetBatch(q, roll, pitch, np.broadcast_to(yaw_enu_rad, roll.shape), thrust, self.thrust_unit, u.T,
-                                   thrust_cmd, t_sat | tilt_sat, -out.eps_hat.T[2], out, finite)
 
 
 def _euler_rates(roll: float, pitch: float, wx: float, wy: float, wz: float) -> tuple[float, float, float]:

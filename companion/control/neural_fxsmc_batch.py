@@ -26,8 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.control.elementwise import ARRAY
-from companion.control.neural_fxsmc import G_M_S2, NeuralFxSMC, NeuralFxSMCOutput, axis_law, new_output
+from companion.control.neural_fxsmc import G_M_S2, NeuralFxSMC, NeuralFxSMCOutput, new_output
 
 
 def _axis_major(x) -> np.ndarray:
@@ -48,6 +47,8 @@ class NeuralFxSMCBatch(NeuralFxSMC):
         self._dt_cached, self._gains = None, None
         col = lambda a: np.asarray(a, dtype=float).reshape(3, 1)  # noqa: E731 (3,) -> (3, 1): broadcasts over N
         self._c3 = tuple(col(c) for c in zip(*single._axis))  # axis_law's constants, one row per axis
+        k1, k2, r1, r2 = self._c3[:4]
+        self._k12, self._r12 = np.vstack((k1, k2)), np.vstack((r1, r2))  # (6, 1): the e and e_dot rows at once
         self._w_gain3, self._w_leak3, self._eps_gain3 = col(single._w_gain), col(single._w_leak), col(single._eps_gain)
         self._tmp = np.empty((3, single.rbf.centres.shape[0], n))  # scratch: the outer product Phi S^T Xi
         self._set_state(np.repeat(single.w_hat[None], n, axis=0), np.repeat(single.eps_hat[None], n, axis=0))
@@ -78,15 +79,46 @@ class NeuralFxSMCBatch(NeuralFxSMC):
 
     def evaluate_t(self, e_t: np.ndarray, e_dot_t: np.ndarray, ref_in_t: np.ndarray) -> NeuralFxSMCOutput:
         """:meth:`evaluate` from (3, N) inputs (C-contiguous); the output as documented (views)."""
-        phi_t = self.rbf.features_t(np.concatenate((e_t, e_dot_t, ref_in_t)))  # eq (11), input [e, e_dot, ref] (Sec IV)
+        kappa = np.concatenate((e_t, e_dot_t, ref_in_t))  # network input [e, e_dot, ref] (Sec IV), (9, N)
+        phi_t = self.rbf.features_t(kappa)  # eq (11), (neurons, N)
         k4 = np.einsum("jin,in->jn", self._w_t, phi_t)  # W_hat^T Phi per vehicle, (3, N)
         np.abs(k4, out=k4)  # k4 = |W_hat^T Phi| (eq 18)
         m_hat = self.gain_scale()  # Lambda in (m/s^2)/m -> output unit (neural_fxsmc docstring); 1.0: output unit
-        u, S, chi, xi = axis_law(e_t, e_dot_t, k4, self._eps_t, m_hat, self._c3, ARRAY)  # eq (15)-(18), (3, N)
+        u, S, chi, xi = self._law(kappa, k4, m_hat)
         finite, max_phi = np.isfinite(u).all(axis=0), phi_t.max(axis=0)
         if not self._accel:
             m_hat = np.ones(self.batch_size)
         return new_output(u.T, S.T, chi.T, k4.T, self.eps_hat, self._w_norm, max_phi, phi_t.T, xi.T, finite, m_hat)
+
+    def _law(self, kappa: np.ndarray, k4: np.ndarray, m_hat):
+        """``axis_law`` (neural_fxsmc) of every axis and vehicle, (3, N) each: the same operations
+        on every element, in the same order, the e and e_dot rows of ``kappa`` taken together
+        where the law treats them alike (fewer numpy calls)."""
+        _, _, _, _, m, alpha, beta, neg_lam, r2k2, r2m1, xi_floor = self._c3
+        ed6 = kappa[:6]  # e, e_dot
+        a6 = np.abs(ed6)
+        sg = np.copysign(a6**self._r12, ed6)  # sig^r1(e), sig^r2(e_dot)
+        sg *= self._k12  # k1 sig^r1(e), k2 sig^r2(e_dot)
+        s = kappa[:3] + sg[:3]
+        s += sg[3:]  # eq (15)/(20): e + k1 sig^r1(e) + k2 sig^r2(e_dot)
+        a_s = np.abs(s)
+        x = beta * a_s
+        x -= beta
+        np.tanh(x, out=x)
+        x = alpha**x
+        x *= a_s * a_s
+        np.tanh(x, out=x)
+        chi = m * x  # eq (6) form: m tanh(alpha^tanh(beta (|S| - 1)) |S|^2)
+        sw = a_s**chi
+        np.multiply(k4, sw, out=sw)
+        sw *= np.sign(s)  # |W^T Phi| |S|^chi sign(S); sign(0) = 0 (0**0 = 1)
+        u = (m_hat * neg_lam) * s
+        u -= sw
+        u -= self._eps_t  # eq (18)/(21)
+        xi = a6[3:] ** r2m1
+        np.multiply(r2k2, xi, out=xi)
+        np.maximum(xi, xi_floor, out=xi)  # diag(Xi) of the update law, eq (19)/(22), floored
+        return u, s, chi, xi
 
     def adapt(self, out: NeuralFxSMCOutput, dt_s: float, hold=None) -> None:
         """``NeuralFxSMC.adapt`` of every vehicle; ``hold`` (N, 3) bool or None."""

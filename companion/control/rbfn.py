@@ -86,12 +86,17 @@ class RBFN:
 
     def features_t(self, kappa_t: np.ndarray) -> np.ndarray:
         """Phi of eq (11) for a batch given axis-major: ``kappa_t`` (9, n) -> (neurons, n) (the
-        batch simulator's layout, companion.control.neural_fxsmc_batch); column k equals
-        :meth:`features_raw` of ``kappa_t[:, k]`` to rounding (the sum |kn|^2 in another order)."""
-        kn = np.tanh(kappa_t * self._inv_scale[:, None])
-        kk = np.einsum("in,in->n", kn, kn)
-        z = np.dot(self._c_over_h2, kn)  # (neurons, n)
-        z -= self._cc_over_2h2[:, None] + kk * self._inv_2h2  # the exponent of eq (11), the same subtraction
+        batch simulator's layout, companion.control.neural_fxsmc_batch): :meth:`features_of`'s
+        formula (the augmented matrix, one matrix product) for every column at once; equal to
+        it to rounding (the sums in another order)."""
+        n = kappa_t.shape[1]
+        aug = np.empty((self.N_IN + 2, n))  # [kn; 1; |kn|^2 / (2 h^2)] per column
+        kn = aug[:self.N_IN]
+        np.multiply(kappa_t, self._inv_scale[:, None], out=kn)
+        np.tanh(kn, out=kn)  # normalised inputs
+        aug[self.N_IN] = 1.0
+        np.multiply(np.einsum("in,in->n", kn, kn), self._inv_2h2, out=aug[self.N_IN + 1])
+        z = np.dot(self._c_aug, aug)  # the exponent of eq (11), (neurons, n)
         return np.exp(z, out=z)  # eq (11)
 
 

@@ -209,11 +209,13 @@ class _Batched(_Controllers):
             dthr = np.abs(thr - self.prev_thrust)
             self.tv_thrust += dthr if live.all() else np.where(live, dthr, 0.0)
         self.prev_thrust = thr
-        qn = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        ok = np.isfinite(qn) & (qn >= 1e-12)
-        if not ok.all() and not ok[live].all():
-            qd = np.stack((q0, q1, q2, q3), axis=-1)
-            raise ValueError(f"quaternion {qd[live & ~ok][0].tolist()} has no usable norm")
+        # a finite q (unit by construction) has a usable norm; the full check only when one is not
+        if not np.isfinite(q0 + q1 + q2 + q3).all():
+            qn = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+            ok = np.isfinite(qn) & (qn >= 1e-12)
+            if not ok[live].all():
+                qd = np.stack((q0, q1, q2, q3), axis=-1)
+                raise ValueError(f"quaternion {qd[live & ~ok][0].tolist()} has no usable norm")
         F[:, K.THR] = thrust_n
         QD = K.QD
         F[:, QD], F[:, QD + 1], F[:, QD + 2], F[:, QD + 3] = q0, q1, q2, q3

@@ -8,6 +8,7 @@ import numpy as np
 
 from companion.config import load_controller_config
 from companion.control.cascade import PositionCascade, Reference, thrust_to_attitude
+from companion.control.cascade_batch import thrust_to_attitude_batch
 from companion.control.elementwise import ARRAY
 from companion.control.neural_fxsmc import NeuralFxSMC
 
@@ -81,6 +82,14 @@ def test_thrust_to_attitude_array_equals_scalar_including_edge_cases():
         one = thrust_to_attitude(u[i], float(yaw[i]), 0.05, 0.9, np.tan(np.radians(35)))
         for a, b in zip(arr, one):
             assert np.max(np.abs(np.asarray(a, float)[i] - np.asarray(b, float))) < TOL
+    bat = thrust_to_attitude_batch(u[:, 0].copy(), u[:, 1].copy(), u[:, 2].copy(), yaw, 0.05, 0.9, np.tan(np.radians(35)))
+    for a, b in zip(bat, [arr[j] for j in (0, 1, 2, 4, 6, 7)]):  # roll, pitch, thrust, thrust_cmd, sats
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    up = u[[0, 1, 3, 4]]  # u1 > 0 everywhere: the branch without where()
+    bat = thrust_to_attitude_batch(up[:, 0].copy(), up[:, 1].copy(), up[:, 2].copy(), yaw[[0, 1, 3, 4]], 0.05, 0.9, 0.7)
+    arr = thrust_to_attitude(up, yaw[[0, 1, 3, 4]], 0.05, 0.9, 0.7, ARRAY)
+    for a, b in zip(bat, [arr[j] for j in (0, 1, 2, 4, 6, 7)]):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_batch_state_round_trips_and_a_non_finite_row_keeps_its_state():

@@ -15,8 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.accel_feedback import VelocityDerivative
-from companion.control.cascade import PositionCascade, quat_zyx_components
-from companion.control.elementwise import ARRAY
+from companion.control.cascade import PositionCascade
 from companion.control.neural_fxsmc import NeuralFxSMCOutput
 
 _HOLD_XY_T = np.array([True, True, False])[:, None]  # (3, 1): x, y held while the tilt is limited
@@ -51,6 +50,18 @@ def thrust_to_attitude_batch(ux, uy, uz, yaw_d_rad, thrust_min: float, thrust_ma
     else:
         roll = pitch = 0.0 * thrust
     return roll, pitch, thrust, thrust_cmd, thrust_sat, tilt_sat
+
+
+def quat_zyx_batch(roll_rad, pitch_rad, yaw_rad):
+    """``cascade.quat_zyx_components`` with ``ARRAY``: the same products and sums per element, the
+    six half-angle cosines and sines in two calls over a (3, n) stack."""
+    half = np.stack(np.broadcast_arrays(roll_rad, pitch_rad, yaw_rad))
+    half *= 0.5
+    (cr, cp, cy), (sr, sp, sy) = np.cos(half), np.sin(half)
+    crcp, srsp, srcp, crsp = cr * cp, sr * sp, sr * cp, cr * sp  # the products of the formula, each once
+    q = (crcp * cy + srsp * sy, srcp * cy - crsp * sy, crsp * cy + srcp * sy, crcp * sy - srsp * cy)
+    neg = q[0] < 0.0
+    return tuple(np.where(neg, -c, c) for c in q) if neg.any() else q
 
 
 @dataclass(frozen=True)
@@ -107,7 +118,7 @@ class PositionCascadeBatch:
             u[0], u[1], u[2], yaw_enu_rad, self._tmin, self._tmax, self._tan_tilt)
         if adapt:  # anti-windup per vehicle: thrust clamped -> no axis adapts; tilt limited -> x, y do not
             sub.adapt_t(out, dt_s, t_sat | (tilt_sat & _HOLD_XY_T))
-        q = quat_zyx_components(roll, pitch, yaw_enu_rad, ARRAY)
+        q = quat_zyx_batch(roll, pitch, yaw_enu_rad)
         # finite: the thrust is clamped and |q_i| <= 1, so their sum is finite exactly when all are
         finite = out.finite & np.isfinite(thrust + q[0] + q[1] + q[2] + q[3])
         tgt = _new(AttitudeTargetBatch)  # AttitudeTargetBatch(...) without the frozen per-field __setattr__

@@ -144,7 +144,7 @@ class NeuralFxSMCBatch(NeuralFxSMC):
                 g_w, decay, g_eps = g * self._w_gain3, 1.0 - g * self._w_leak3, g * self._eps_gain3
             c = g_w * s_xi  # (dt / rho1) S^T Xi
             w_new = self._w_t * decay[:, None, :]  # eq (19)/(22): W_hat (1 - dt varsigma / rho1) ...
-            w_new += np.multiply(c[:, None, :], phi_t[None, :, :], out=self._tmp)  # ... + (dt / rho1) Phi S^T Xi
+            w_new += np.einsum("jn,in->jin", c, phi_t, out=self._tmp)  # ... + (dt / rho1) Phi S^T Xi (products only)
             eps_new = self._eps_t + g_eps * s_xi  # eq (19)/(22)
         ok = out.finite
         if not ok.all():  # a non-finite output never enters that vehicle's state

@@ -7,8 +7,8 @@ single controller fed that row's inputs, to rounding (numpy's and libm's last bi
 import numpy as np
 
 from companion.config import load_controller_config
-from companion.control.cascade import PositionCascade, Reference, thrust_to_attitude
-from companion.control.cascade_batch import thrust_to_attitude_batch
+from companion.control.cascade import PositionCascade, Reference, quat_zyx_components, thrust_to_attitude
+from companion.control.cascade_batch import quat_zyx_batch, thrust_to_attitude_batch
 from companion.control.elementwise import ARRAY
 from companion.control.neural_fxsmc import NeuralFxSMC
 
@@ -119,3 +119,14 @@ def test_batch_state_round_trips_and_a_non_finite_row_keeps_its_state():
         if k == 5:
             assert not out.finite[3] and np.array_equal(batch.w_hat[3], w_before[3])
             assert not np.array_equal(batch.w_hat[0], w_before[0])
+
+
+def test_quat_zyx_batch_equals_the_array_components():
+    rng = np.random.default_rng(5)
+    roll, pitch, yaw = rng.uniform(-1.2, 1.2, 41), rng.uniform(-1.2, 1.2, 41), rng.uniform(-3.5, 3.5, 41)
+    yaw[3] = 2 * np.pi - 0.1  # w < 0 before the sign flip
+    want = quat_zyx_components(roll, pitch, yaw, ARRAY)
+    got = quat_zyx_batch(roll, pitch, yaw)
+    for a, b in zip(got, want):
+        assert np.max(np.abs(a - b)) < 1e-15
+    assert min(got[0]) >= 0.0

@@ -55,7 +55,8 @@ def thrust_to_attitude_batch(ux, uy, uz, yaw_d_rad, thrust_min: float, thrust_ma
 def quat_zyx_batch(roll_rad, pitch_rad, yaw_rad):
     """``cascade.quat_zyx_components`` with ``ARRAY``: the same products and sums per element, the
     six half-angle cosines and sines in two calls over a (3, n) stack."""
-    half = np.stack(np.broadcast_arrays(roll_rad, pitch_rad, yaw_rad))
+    half = np.empty((3, roll_rad.shape[0]))
+    half[0], half[1], half[2] = roll_rad, pitch_rad, yaw_rad  # (yaw may be one value for all)
     half *= 0.5
     (cr, cp, cy), (sr, sp, sy) = np.cos(half), np.sin(half)
     crcp, srsp, srcp, crsp = cr * cp, sr * sp, sr * cp, cr * sp  # the products of the formula, each once

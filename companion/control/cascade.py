@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.accel_feedback import VelocityDerivative
-from companion.control.elementwise import ARRAY, SCALAR, as_floats
+from companion.control.elementwise import SCALAR, as_floats
 from companion.control.params import ControllerConfig
 from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState
 
@@ -122,7 +122,7 @@ def thrust_to_attitude(u_p: np.ndarray, yaw_d_rad: float, thrust_min: float, thr
         roll, pitch, thrust, lim, thrust_cmd, tilt_cmd, thrust_sat, tilt_sat = thrust_to_attitude_floats(
             float(u_p[0]), float(u_p[1]), float(u_p[2]), yaw_d_rad, thrust_min, thrust_max, tan_tilt_max)
         return roll, pitch, thrust, np.array(lim), thrust_cmd, tilt_cmd, thrust_sat, tilt_sat
-    ux, uy, uz = u_p[:, 0], u_p[:, 1], u_p[:, 2]
+    ux, uy, uz = np.ascontiguousarray(u_p.T)  # contiguous (n,) columns: numpy's vector loops
     h = ops.hypot(ux, uy)
     thrust_cmd = ops.sqrt(h * h + uz * uz)
     tilt_cmd = ops.atan2(h, uz)
@@ -183,7 +183,8 @@ def quat_zyx_components(roll_rad, pitch_rad, yaw_rad, ops=SCALAR):
     cr, sr = ops.cos(0.5 * roll_rad), ops.sin(0.5 * roll_rad)
     cp, sp = ops.cos(0.5 * pitch_rad), ops.sin(0.5 * pitch_rad)
     cy, sy = ops.cos(0.5 * yaw_rad), ops.sin(0.5 * yaw_rad)
-    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    crcp, srsp, srcp, crsp = cr * cp, sr * sp, sr * cp, cr * sp  # (each product once; the same values)
+    q = (crcp * cy + srsp * sy, srcp * cy - crsp * sy, crsp * cy + srcp * sy, crcp * sy - srsp * cy)
     neg = q[0] < 0.0
     return tuple(ops.where(neg, -c, c) for c in q) if ops.any(neg) else q
 
@@ -283,62 +284,12 @@ class PositionCascade:
     def restore(self, state: NeuralFxSMCState) -> None:
         self.subsystem.restore(state)
 
-    def batch(self, n: int) -> "PositionCascadeBatch":
+    def batch(self, n: int):
         """``n`` copies of this cascade (its gains, limits and current adaptive state) stepped at
         once over a leading batch axis (:class:`PositionCascadeBatch`)."""
+        from companion.control.cascade_batch import PositionCascadeBatch  # noqa: PLC0415 (imports this module)
+
         return PositionCascadeBatch(self, n)
-
-
-@dataclass(frozen=True)
-class AttitudeTargetBatch:
-    """:class:`AttitudeTarget` of a batch: every field with the leading batch axis (n,) / (n, 3);
-    ``q_enu_flu_d`` as 4 components (each (n,)). ``finite``: (n,) bool."""
-
-    q_enu_flu_d: tuple
-    roll_d_rad: np.ndarray
-    pitch_d_rad: np.ndarray
-    yaw_d_rad: np.ndarray
-    thrust: np.ndarray
-    thrust_unit: str
-    u_p: np.ndarray
-    thrust_cmd: np.ndarray
-    saturated: np.ndarray
-    hover_thrust: np.ndarray
-    position: NeuralFxSMCOutput
-    finite: np.ndarray
-
-
-class PositionCascadeBatch:
-    """:meth:`PositionCascade.step` for ``n`` vehicles at once: the same subsystem
-    (``NeuralFxSMC.batch``), the same Sec III conversion and limits (``thrust_to_attitude`` with
-    ``ARRAY``), the same anti-windup per vehicle and the same deviations (feed-forward,
-    acceleration feedback on (n, 3) velocities). A batch of one equals the single cascade to
-    rounding (tests/control/test_batch.py). Build with :meth:`PositionCascade.batch`."""
-
-    def __init__(self, single: PositionCascade, n: int):
-        self.n, self.thrust_unit = n, single.thrust_unit
-        self._tmin, self._tmax, self._tan_tilt = single._tmin, single._tmax, single._tan_tilt
-        self._ff, self._ka = single._ff, single._ka
-        self.accel = VelocityDerivative(single.config.position.accel_lpf_hz) if self._ka is not None else None
-        self.subsystem = single.subsystem.batch(n)
-
-    def step(self, p_enu_m, v_enu_m_s, ref_p_enu_m, ref_v_enu_m_s, ref_a_enu_m_s2, yaw_enu_rad, dt_s: float,
-             adapt: bool = True) -> AttitudeTargetBatch:
-        """One position step of every vehicle: positions, velocities and the reference (n, 3) (ENU,
-        m, m/s, m/s^2), headings (n,) (rad). As :meth:`PositionCascade.step` row by row."""
-        sub = self.subsystem
-        out = sub.evaluate(p_enu_m - ref_p_enu_m, v_enu_m_s - ref_v_enu_m_s, ref_p_enu_m)
-        u = out.u + out.m_hat[:, None] * ref_a_enu_m_s2 if self._ff else out.u  # deviation: feed-forward
-        if self._ka is not None:  # deviation: acceleration feedback, before the limits
-            u = u - (out.m_hat[:, None] * self._ka) * self.accel.update(v_enu_m_s, dt_s)
-        roll, pitch, thrust, _, thrust_cmd, _, t_sat, tilt_sat = thrust_to_attitude(
-            u, yaw_enu_rad, self._tmin, self._tmax, self._tan_tilt, ARRAY)
-        if adapt:  # anti-windup per vehicle: thrust clamped -> no axis adapts; tilt limited -> x, y do not
-            sub.adapt(out, dt_s, t_sat[:, None] | (tilt_sat[:, None] & _HOLD_XY))
-        q = quat_zyx_components(roll, pitch, yaw_enu_rad, ARRAY)
-        finite = out.finite & np.isfinite(thrust) & np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(q[2]) & np.isfinite(q[3])
-        return AttitudeTargetBatch(q, roll, pitch, np.broadcast_to(yaw_enu_rad, roll.shape), thrust, self.thrust_unit, u,
-                                   thrust_cmd, t_sat | tilt_sat, -out.eps_hat[:, 2], out, finite)
 
 
 def _euler_rates(roll: float, pitch: float, wx: float, wy: float, wz: float) -> tuple[float, float, float]:

@@ -7,7 +7,8 @@ single controller fed that row's inputs, to rounding (numpy's and libm's last bi
 import numpy as np
 
 from companion.config import load_controller_config
-from companion.control.cascade import PositionCascade, Reference, thrust_to_attitude
+from companion.control.cascade import PositionCascade, Reference, quat_zyx_components, thrust_to_attitude
+from companion.control.cascade_batch import quat_zyx_batch, thrust_to_attitude_batch
 from companion.control.elementwise import ARRAY
 from companion.control.neural_fxsmc import NeuralFxSMC
 
@@ -81,3 +82,51 @@ def test_thrust_to_attitude_array_equals_scalar_including_edge_cases():
         one = thrust_to_attitude(u[i], float(yaw[i]), 0.05, 0.9, np.tan(np.radians(35)))
         for a, b in zip(arr, one):
             assert np.max(np.abs(np.asarray(a, float)[i] - np.asarray(b, float))) < TOL
+    bat = thrust_to_attitude_batch(u[:, 0].copy(), u[:, 1].copy(), u[:, 2].copy(), yaw, 0.05, 0.9, np.tan(np.radians(35)))
+    for a, b in zip(bat, [arr[j] for j in (0, 1, 2, 4, 6, 7)]):  # roll, pitch, thrust, thrust_cmd, sats
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    up = u[[0, 1, 3, 4]]  # u1 > 0 everywhere: the branch without where()
+    bat = thrust_to_attitude_batch(up[:, 0].copy(), up[:, 1].copy(), up[:, 2].copy(), yaw[[0, 1, 3, 4]], 0.05, 0.9, 0.7)
+    arr = thrust_to_attitude(up, yaw[[0, 1, 3, 4]], 0.05, 0.9, 0.7, ARRAY)
+    for a, b in zip(bat, [arr[j] for j in (0, 1, 2, 4, 6, 7)]):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_batch_state_round_trips_and_a_non_finite_row_keeps_its_state():
+    cfg = load_controller_config(VEHICLE_YAML)
+    n = 37  # long enough for numpy's vector loops over the batch axis (and a remainder)
+    batch = NeuralFxSMC(cfg.position).batch(n)
+    rng = np.random.default_rng(11)
+    w = rng.normal(0.0, 0.1, batch.w_hat.shape)
+    eps = rng.normal(0.0, 0.1, (n, 3))
+    batch._set_state(w, eps)  # what the simulator does with network=False (internal layout: axis-major)
+    assert np.array_equal(batch.w_hat, w) and np.array_equal(batch.eps_hat, eps)
+    assert np.max(np.abs(batch._w_norm - np.sqrt((w * w).sum(axis=1)))) < TOL
+    singles = [NeuralFxSMC(cfg.position) for _ in range(n)]
+    for i, s in enumerate(singles):
+        s._set_state(w[i].copy(), eps[i].copy())
+    e, e_dot, ref, hold = _inputs(rng, 20, n)
+    e[5, 3, 0] = np.nan  # vehicle 3 at step 5: no adaptation for it, the others adapt
+    for k in range(20):
+        w_before = batch.w_hat.copy()
+        out = batch.step(e[k], e_dot[k], ref[k], 0.01, hold=hold[k])
+        for i in (0, 3, 17, 36):
+            o = singles[i].step(e[k, i], e_dot[k, i], ref[k, i], 0.01, hold=hold[k, i])
+            assert out.finite[i] == o.finite
+            assert np.max(np.abs(batch.w_hat[i] - singles[i].w_hat)) < TOL
+            assert np.max(np.abs(batch.eps_hat[i] - singles[i].eps_hat)) < TOL
+            assert np.max(np.abs(out.u[i] - o.u), initial=0.0) < TOL or not o.finite
+        if k == 5:
+            assert not out.finite[3] and np.array_equal(batch.w_hat[3], w_before[3])
+            assert not np.array_equal(batch.w_hat[0], w_before[0])
+
+
+def test_quat_zyx_batch_equals_the_array_components():
+    rng = np.random.default_rng(5)
+    roll, pitch, yaw = rng.uniform(-1.2, 1.2, 41), rng.uniform(-1.2, 1.2, 41), rng.uniform(-3.5, 3.5, 41)
+    yaw[3] = 2 * np.pi - 0.1  # w < 0 before the sign flip
+    want = quat_zyx_components(roll, pitch, yaw, ARRAY)
+    got = quat_zyx_batch(roll, pitch, yaw)
+    for a, b in zip(got, want):
+        assert np.max(np.abs(a - b)) < 1e-15
+    assert min(got[0]) >= 0.0

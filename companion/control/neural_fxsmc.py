@@ -176,10 +176,8 @@ class NeuralFxSMC:
 
     def gain_scale(self):
         """``m_hat`` (output unit per m/s^2) for ``gain_unit: acceleration``: the learned hover
-        thrust ``-eps_hat[z]`` clamped to ``hover_thrust_range``, over g; 1.0 for ``output``.
-        A batch (:meth:`batch`): an (N,) array."""
-        if not self._accel:
-            return 1.0
+        thrust ``-eps_hat[z]`` clamped to ``hover_thrust_range``, over g; 1.0 for ``output``
+        (a batch, :meth:`batch`, gives an (N,) array)."""
         return self._gain_scale_of(float(self.eps_hat[2]))
 
     def batch(self, n: int) -> "NeuralFxSMC":
@@ -205,9 +203,9 @@ class NeuralFxSMC:
 
         ``e``, ``e_dot``: tracking error and its rate (3,), SI units of the subsystem (m, m/s or
         rad, rad/s). ``ref_in``: the reference fed to the network (Sec IV: Gamma_d or zeta_d).
-        A batch (:meth:`batch`): (n, 3) each, every output with the leading batch axis.
-        S and chi are the formulas of companion.control.surfaces (``nftss``, ``chi``), fused here
-        into fewer numpy calls for the loop's speed (tests/control check they agree).
+        A batch (:meth:`batch`) takes (n, 3) each. S and chi are the formulas of
+        companion.control.surfaces (``nftss``, ``chi``), per axis in `axis_law` (tests/control
+        check they agree).
         """
         return self.evaluate_floats(as_floats(e), as_floats(e_dot), as_floats(ref_in))
 
@@ -219,7 +217,7 @@ class NeuralFxSMC:
         kw = np.dot(phi, self.w_hat).tolist()  # W_hat^T Phi; k4 = |W_hat^T Phi| (eq 18)
         eps = self.eps_hat.tolist()
         # Lambda in (m/s^2)/m -> output unit: m_hat Lambda (class docstring); 1.0: output unit
-        m_hat = min(max(-eps[2], self._hover_lo), self._hover_hi) / G_M_S2 if self._accel else 1.0
+        m_hat = self._gain_scale_of(eps[2])
         a0, a1, a2 = self._axis
         k0, k1, k2 = abs(kw[0]), abs(kw[1]), abs(kw[2])
         u0, s0, c0, x0 = axis_law(e[0], e_dot[0], k0, eps[0], m_hat, a0, SCALAR)

@@ -112,7 +112,8 @@ def _bound(x: float | None, lo: bool) -> str:
 class Num:
     """A finite number in ``[lo, hi]`` (``lo_open`` / ``hi_open``: strict; ``None``: unbounded).
     ``integer``: an int. ``allowed``: the rule's text when the range alone does not say it
-    (``1 < r2 < r1 < 2``). ``unit`` and ``doc``: what it is (docs, ``companion`` help)."""
+    (``1 < r2 < r1 < 2``). ``nullable``: ``null`` allowed (-> None). ``unit`` and ``doc``: what it is
+    (docs, ``companion`` help)."""
 
     lo: float | None = None
     hi: float | None = None
@@ -122,6 +123,7 @@ class Num:
     allowed: str | None = None
     unit: str = ""
     doc: str = ""
+    nullable: bool = False
 
     def range_text(self) -> str:
         left = "(" if self.lo_open or self.lo is None else "["
@@ -135,15 +137,18 @@ class Num:
 
     def check(self, key: str, value: Any, wording: Wording = ALLOWED) -> float | int:
         """``value`` as a float (an int when ``integer``), or a ConfigError naming ``key``."""
+        if value is None and self.nullable:
+            return None
         number = isinstance(value, (int, float)) and not isinstance(value, bool)
         if self.integer and number and isinstance(value, float) and value.is_integer() and wording.must_be:
             value = int(value)  # the mock's configs accept 14660.0 as a port
         if not number or not math.isfinite(value) or (self.integer and not isinstance(value, int)):
-            raise ConfigError(key, value, rule=wording.number(self.range_text(), self.integer, self.allowed))
+            rule = wording.number(self.range_text(), self.integer, self.allowed)
+            raise ConfigError(key, value, rule=rule + (" or null" if self.nullable else ""))
         if not self.contains(value):
             rule = f"allowed {self.allowed}" if self.allowed and not wording.must_be else \
                 wording.range(self.range_text(), self.integer)
-            raise ConfigError(key, value, rule=rule)
+            raise ConfigError(key, value, rule=rule + (" or null" if self.nullable else ""))
         return int(value) if self.integer else float(value)
 
     def between(self, lo: float | None = None, hi: float | None = None, **kw) -> "Num":

@@ -306,6 +306,9 @@ class Daemon(Inputs, Checkpointing):
             self.event("vehicle", f"heartbeat: {v.mode}, {'armed' if v.armed else 'disarmed'}")
         for msg_id in UNUSED_STREAMS:
             self.link.set_message_interval(msg_id, -1)
+        for msg_id, hz in ((31, self.cfg.link.attitude_rate_hz), (32, self.cfg.link.local_position_rate_hz)):
+            if hz is not None:  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED at the configured rates
+                self.link.set_message_interval(msg_id, 1e6 / hz)
         asyncio.create_task(self.read_params())
 
     async def start(self, serve: bool = True) -> None:

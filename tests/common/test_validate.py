@@ -204,3 +204,11 @@ def test_free_text_and_source_forms():
     e = ConfigError("a.b", 3, "> 4").at("f.yaml")
     assert str(e) == "f.yaml: a.b = 3: allowed > 4" and e.allowed == "> 4" and e.source == "f.yaml"
     assert e.at("other.yaml") is e  # the first file named stays
+
+
+def test_a_nullable_rate_takes_null_as_px4s_own_rate():
+    """link.attitude_rate_hz / local_position_rate_hz: null keeps PX4's stream rate (no request)."""
+    from companion.daemon.config import load_daemon_config
+
+    cfg = load_daemon_config(SITL, {"link.attitude_rate_hz": None, "link.local_position_rate_hz": 50})
+    assert cfg.link.attitude_rate_hz is None and cfg.link.local_position_rate_hz == 50.0

@@ -60,6 +60,7 @@ class ScriptedPx4:
         self.refuse_disarm = False  # True: PX4 refuses a disarm (e.g. not landed): ACK DENIED
         self.drop_land = 0  # this many NAV_LAND are lost
         self.commands: list[tuple[int, float]] = []  # (command, param1) in arrival order
+        self.intervals: dict[int, float] = {}  # SET_MESSAGE_INTERVAL: message id -> interval (us)
 
     # -------------------------------------------------------------- wire
     def heartbeat(self) -> None:
@@ -89,6 +90,7 @@ class ScriptedPx4:
 
     def _command(self, command: int, p1: float, p2: float) -> None:
         if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self.intervals[int(p1)] = p2
             return
         self.commands.append((command, p1))
         self.trace.append(("command", command, p1, "armed" if self.armed else "disarmed"))
@@ -240,6 +242,8 @@ def test_disarmed_land_before_engage_param_reads_complete(tmp_path, cmd):
     assert rig.px4.sent(CMD_SET_MODE) == 0 and rig.px4.sent(CMD_ARM, 1.0) == 0, rig.px4.commands
     assert len(rig.events("engage_cancelled")) == 1 and "parameter" in rig.events("engage_cancelled")[0]
     assert rig.d.link.stats.setpoints_sent == 0
+    # at the first heartbeat: PX4's unused streams off, the two it reads at link.*_rate_hz (defaults 25, 10 Hz)
+    assert rig.px4.intervals == {105: -1, 30: -1, 74: -1, 331: -1, 31: 40000, 32: 100000}, rig.px4.intervals
 
 
 def test_armed_land_before_engage_param_reads_complete(tmp_path):

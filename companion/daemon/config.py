@@ -100,9 +100,10 @@ class LinkConfig:
     odometry_rate_hz: float = setting(Num(10, 100, unit="Hz", doc="ODOMETRY forwarded to EKF2 (it wants 30-50)"), 40.0)
     #: PX4's streams the daemon reads, asked for at these rates on its link (SET_MESSAGE_INTERVAL at the first
     #: heartbeat; null: PX4's own, 50 and 30 Hz on an onboard link). The daemon needs PX4's heading and the
-    #: position's freshness (1 s checks), the recorder writes every one received: PX4's own log has them at full rate.
+    #: position's freshness (1 s checks); the recorder writes every one received, at the rates PX4's own
+    #: logger keeps vehicle_attitude and vehicle_local_position by default (logged_topics.cpp: 50, 100 ms).
     attitude_rate_hz: float | None = setting(Num(2, 250, unit="Hz", nullable=True,
-                                                 doc="ATTITUDE_QUATERNION; null = PX4's rate"), 25.0)
+                                                 doc="ATTITUDE_QUATERNION; null = PX4's rate"), 20.0)
     local_position_rate_hz: float | None = setting(Num(2, 250, unit="Hz", nullable=True,
                                                        doc="LOCAL_POSITION_NED; null = PX4's rate"), 10.0)
     #: the vehicle's UDP address (HOST:PORT); null = pinned to the first address its sysid/compid speaks from

@@ -242,8 +242,8 @@ def test_disarmed_land_before_engage_param_reads_complete(tmp_path, cmd):
     assert rig.px4.sent(CMD_SET_MODE) == 0 and rig.px4.sent(CMD_ARM, 1.0) == 0, rig.px4.commands
     assert len(rig.events("engage_cancelled")) == 1 and "parameter" in rig.events("engage_cancelled")[0]
     assert rig.d.link.stats.setpoints_sent == 0
-    # at the first heartbeat: PX4's unused streams off, the two it reads at link.*_rate_hz (defaults 25, 10 Hz)
-    assert rig.px4.intervals == {105: -1, 30: -1, 74: -1, 331: -1, 31: 40000, 32: 100000}, rig.px4.intervals
+    # at the first heartbeat: PX4's unused streams off, the two it reads at link.*_rate_hz (defaults 20, 10 Hz)
+    assert rig.px4.intervals == {105: -1, 30: -1, 74: -1, 331: -1, 31: 50000, 32: 100000}, rig.px4.intervals
 
 
 def test_armed_land_before_engage_param_reads_complete(tmp_path):

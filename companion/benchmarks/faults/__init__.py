@@ -6,7 +6,7 @@ not_survived, the time to recover or to land, the loop records lost.
 Modules: ``proxy`` (the UDP fault proxy, a process), ``flood`` (a stranger's MAVLink flood, a
 process), ``rig`` (the processes and the ground-truth sampler), ``judge`` (the outcome rules),
 ``cases`` (one function per fault), ``table`` (THE table: each case, its expected outcome and
-why it is not met yet), ``runner`` (runs the table, counts records lost). Real time: run it
+why it is not met yet), ``runner`` (runs the table), ``lost`` (the records lost, from the MCAP files' seq numbers). Real time: run it
 as ``flock /tmp/e2e.lock chrt -f 10 companion bench faults``.
 """
 

@@ -314,7 +314,7 @@ def sigterm(rig: Rig, name: str) -> Result:
 def sigkill(rig: Rig, name: str) -> list[Result]:
     """SIGKILL in flight, then the restart that the unit's rules make (Restart=, RestartSec=)."""
     from companion.benchmarks.faults.rig import tail_lost
-    from companion.daemon.recorder import read_mcap
+    from companion.daemon.recorder import loop_records, read_mcap
 
     anchor = rig.settle()
     path = rig.daemon_status_now()["recording"]
@@ -332,8 +332,7 @@ def sigkill(rig: Rig, name: str) -> list[Result]:
     t_ground = rig.wait_grounded()
     r = landed(rig, name, anchor, t_kill, t_ground)
     c = read_mcap(path)
-    loops = [m for _, m in c.messages["/loop"]]
-    lost, span = tail_lost(loops, t_kill)
+    lost, span = tail_lost([rec for _, rec in loop_records(c)], t_kill)
     r.records_lost = lost
     r.window = None
     r.extra.update(mcap_last_record_s=span, mcap_complete=c.complete)

@@ -306,44 +306,11 @@ class Rig:
         self.wait_grounded()
 
 
-def loop_records(rec_dir: pathlib.Path) -> list[tuple[str, list[dict]]]:
-    """Every daemon recording in ``rec_dir`` (oldest first) and its /loop records, read back with
-    the mcap reader (a truncated file too)."""
-    from companion.daemon.recorder import read_mcap
-
-    out = []
-    for path in sorted(rec_dir.glob("*.mcap"), key=lambda p: p.stat().st_mtime):
-        try:
-            c = read_mcap(path)
-        except Exception as exc:  # noqa: BLE001 - an unreadable file loses all of its records
-            out.append((str(path), [], f"unreadable: {type(exc).__name__}: {exc}"))
-            continue
-        out.append((str(path), [m for _, m in c.messages.get("/loop", [])], c.complete))
-    return out
-
-
-def lost_in_window(files, t0_ns: int, t1_ns: int) -> int:
-    """Loop records missing from the recordings between ``t0_ns`` and ``t1_ns``: gaps in each
-    file's sequence numbers (records the daemon made and the log lost; a missed deadline makes no
-    record and is no gap), plus a window no file covers, counted at the loop rate."""
-    lost = 0
-    covered = []
-    for _, loops, _ in files:
-        inside = [m for m in loops if t0_ns <= m["t_mono_ns"] <= t1_ns]
-        if not inside:
-            continue
-        seqs = [m["seq"] for m in inside]
-        lost += sum(max(0, b - a - 1) for a, b in zip(seqs, seqs[1:]))
-        covered.append((inside[0]["t_mono_ns"], inside[-1]["t_mono_ns"], inside[0]["period_s"] or 0.01))
-    if not covered:
-        return int(round((t1_ns - t0_ns) * 1e-9 * 100))
-    return lost
-
-
-def tail_lost(loops: list[dict], t_end_ns: int, rate_hz: float = 100.0) -> tuple[int, float]:
-    """Records a crashed daemon made but its file lost: loops between its last record and its end
-    (``t_end_ns``), at the loop rate; and that span (s)."""
+def tail_lost(loops, t_end_ns: int, rate_hz: float = 100.0) -> tuple[int, float]:
+    """Records a crashed daemon made but its file lost: loops between its last record (``loops``:
+    companion.benchmarks.faults.lost.Loop or LoopRecord) and its end (``t_end_ns``), at the loop
+    rate (the dead daemon's counter cannot be asked); and that span (s)."""
     if not loops:
         return -1, math.inf
-    span = (t_end_ns - loops[-1]["t_mono_ns"]) * 1e-9
+    span = (t_end_ns - loops[-1].t_mono_ns) * 1e-9
     return max(0, int(math.floor(span * rate_hz))), span

@@ -14,7 +14,8 @@ import tempfile
 import time
 
 from companion.benchmarks.faults.judge import NOT_SURVIVED, SURVIVED, Result, harness_failure
-from companion.benchmarks.faults.rig import Rig, loop_records
+from companion.benchmarks.faults.lost import lost_in, read_loops, runs_of
+from companion.benchmarks.faults.rig import Rig
 from companion.benchmarks.faults.table import BY_NAME, select
 from companion.procs import ProcessExited
 
@@ -45,48 +46,22 @@ def _ensure_flying(rig: Rig, say) -> None:
     rig.takeoff()  # (an engage refused raises: the link-loss lockout this once worked around is fixed, engage_after_loss)
 
 
-def _runs(files):
-    """The /loop records of each daemon process (a restart starts seq at 0 again), oldest first."""
-    runs, cur = [], []
-    for _, loops, _ in files:
-        for m in loops:
-            if cur and m["seq"] <= cur[-1]["seq"]:
-                runs.append(cur)
-                cur = []
-            cur.append(m)
-    if cur:
-        runs.append(cur)
-    return runs
-
-
-def records_lost(rig: Rig, runs, t0: int, t1: int) -> tuple[int, dict]:
-    """Loop records lost between ``t0`` and ``t1``: the loops the daemon ran (its status counter,
-    sampled at 5 Hz) minus the records in its files for that span; gaps in the sequence numbers
-    (records made and lost) where the counter has no sample. Loops not run at all (missed
-    deadlines) are no lost records; they are returned as ``loop_share`` (loops run / periods)."""
-    inside = [m for run in runs for m in run if t0 <= m["t_mono_ns"] <= t1]
-    gaps = sum(max(0, b["seq"] - a["seq"] - 1) for a, b in zip(inside, inside[1:]) if b["seq"] > a["seq"])
-    st = [s for s in rig.dstat if t0 <= s.t_ns <= t1]
-    counted = None
-    if len(st) >= 2 and st[-1].data["loops"] >= st[0].data["loops"]:
-        a, b = st[0], st[-1]
-        present = sum(1 for m in inside if a.t_ns - 5e6 <= m["t_mono_ns"] <= b.t_ns)
-        counted = (b.data["loops"] - a.data["loops"]) - present
-        counted = 0 if counted <= 3 else counted  # the status sample and the loop are not simultaneous
-    ran = (inside[-1]["seq"] - inside[0]["seq"] + 1) if len(inside) >= 2 else 0
-    share = ran / max(1.0, (t1 - t0) * 1e-9 * 100.0)
-    return max(gaps, counted or 0), {"loop_share": round(share, 3), "seq_gaps": gaps}
-
-
 def _post(rig: Rig, results: list[Result]) -> None:
-    runs = _runs(loop_records(rig.rec_dir))
+    """Counts from the daemon's MCAP files (companion.benchmarks.faults.lost): records lost in each
+    case's window, the loops run during the flood, recording resumed, loops saturated."""
+    runs = runs_of(read_loops(rig.rec_dir))
+    status = [(s.t_ns, s.data.get("loops")) for s in rig.dstat]
     for r in results:
         if r.window is not None and r.records_lost is None:
-            r.records_lost, info = records_lost(rig, runs, *r.window)
+            info = lost_in(runs, *r.window, status=status)
+            r.records_lost = info.pop("records_lost")
             r.extra.update(info)
+            if r.records_lost or info["record_drops"]:
+                r.detail += (f"; MCAP: {r.records_lost} loop records missing ({info['seq_gaps']} seq gaps, "
+                             f"{info['after_last_record']} after the file's last record), recorder drops "
+                             f"+{info['record_drops']}")
         if "loops_window" in r.extra:  # the flood: did the loops run?
-            _, info = records_lost(rig, runs, *r.extra["loops_window"])
-            share = info["loop_share"]
+            share = lost_in(runs, *r.extra["loops_window"], status=status)["loop_share"]
             r.extra["flood_loop_share"] = share
             r.detail += f"; loops run during the flood: {share:.0%} of the periods"
             if share < FLOOD_MIN_LOOP_SHARE and r.outcome == SURVIVED:
@@ -94,15 +69,15 @@ def _post(rig: Rig, results: list[Result]) -> None:
                 r.detail = f"only {share:.0%} of the loops ran during the flood (< {FLOOD_MIN_LOOP_SHARE:.0%}); " + r.detail
         if "t_free_ns" in r.extra:  # disk full: did recording come back?
             t_on = r.window[0]
-            same = [run for run in runs if run[0]["t_mono_ns"] <= t_on <= run[-1]["t_mono_ns"] + 1e9]
-            later = [m for run in same for m in run if m["t_mono_ns"] > r.extra["t_free_ns"] + 2e9]
+            same = [run for run in runs if run[0].t_mono_ns <= t_on <= run[-1].t_mono_ns + 1e9]
+            later = [m for run in same for m in run if m.t_mono_ns > r.extra["t_free_ns"] + 2e9]
             r.extra["recording_resumed"] = bool(later)
             r.detail += f"; recording resumed after the disk came back: {bool(later)}"
             if not later and r.outcome == SURVIVED:
                 r.outcome = NOT_SURVIVED
         if "saturated_window" in r.extra:
             t0, t1 = r.extra.pop("saturated_window")
-            n = sum(1 for run in runs for m in run if t0 <= m["t_mono_ns"] <= t1 and m.get("saturated"))
+            n = sum(1 for run in runs for m in run if t0 <= m.t_mono_ns <= t1 and m.saturated)
             r.extra["saturated_loops"] = n
             r.detail += f"; {n} loops saturated"
 

@@ -9,10 +9,14 @@ daemon made and its file lacks is a missing seq number:
   write, a file cut by a crash); each is placed in time between its two neighbours;
 * **after the file's last record**: numbers below the daemon's own loop counter (``status.loops``,
   sampled by the rig at 5 Hz) that no record of that process carries: a recording that stopped
-  while the daemon ran on. Compared by seq number, not by time: the counter is read at an unknown
-  moment between the status request and its reply, so counting the file's records between two
-  status samples' *times* (what this harness did before) reported tens of loops "lost" from files
-  that held every loop (link_silence_3s: 4 and 33 with 2324 of 2324 and 1722 of 1722 present).
+  while the daemon ran on. Compared by seq number, not by time (the counter is read at an unknown
+  moment between the status request and its reply).
+
+Read the files once the daemon has stopped (`companion.benchmarks.faults.runner` does): a running
+daemon's file lacks its last ~0.5 s (the writer's queue and the chunk not flushed yet). Reading them
+while the daemon ran, and comparing the counter with the records between two status samples' times,
+is how this harness once reported 4, 15, 33 loops "lost" in the last case of a run from files that
+held every loop (link_silence_3s: 2324 of 2324, 1722 of 1722; vehicle_reboot: 3457 of 3457).
 
 ``record_drops`` is what the loop records themselves say: the recorder's drop counter (every topic:
 /loop, /vo, telemetry; a full queue or a failed write) as it was when each loop record was made.

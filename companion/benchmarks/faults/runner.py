@@ -91,7 +91,7 @@ def run_cases(only: list[str] | None = None, soak: bool = False, run_dir: pathli
     if threading.current_thread() is threading.main_thread():  # SIGTERM: clean up (processes, the tmpfs)
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     results: list[Result] = []
-    facts_proxy = None
+    facts_proxy, closed = None, False
     started = datetime.datetime.now(datetime.timezone.utc)
     t0 = time.monotonic()
     try:
@@ -107,10 +107,15 @@ def run_cases(only: list[str] | None = None, soak: bool = False, run_dir: pathli
             for r in out if isinstance(out, list) else [out]:
                 say(f"  -> {r.outcome}: {r.detail}")
                 results.append(r)
-        _post(rig, results)
         facts_proxy = rig._try(lambda: rig.proxy({"cmd": "stats"})["routes"])
-    finally:
+        # the files are read once the daemon has stopped and finished them: read while it runs, they
+        # lack its last ~0.5 s (the writer's queue and the unflushed chunk: 4 to 45 loops "lost")
         rig.close()
+        closed = True
+        _post(rig, results)
+    finally:
+        if not closed:
+            rig.close()
         rig.keep_recordings()
         rig.unmount()
     for r in results:

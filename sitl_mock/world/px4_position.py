@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.frames import euler_from_quat
+from companion.frames_floats import rot_to_quat
 
 G_ASSUMED_M_S2 = 9.80665  # PX4's CONSTANTS_ONE_G: the gravity the position loop assumes
 
@@ -133,24 +134,7 @@ def body_z_to_attitude(body_z_enu: np.ndarray, yaw_enu_rad: float) -> np.ndarray
     else:
         xx, xy, xz = xx / n, xy / n, xz / n
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # y = z x x
-    # rot_to_quat of the matrix with columns x, y, z (Shepperd's method, same branches)
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = xx, yx, zx, xy, yy, zy, xz, yz, zz
-    tr = r00 + r11 + r22
-    if tr > 0:
-        k = 2.0 * math.sqrt(tr + 1.0)
-        q = (0.25 * k, (r21 - r12) / k, (r02 - r20) / k, (r10 - r01) / k)
-    elif r00 > r11 and r00 > r22:
-        k = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
-        q = ((r21 - r12) / k, 0.25 * k, (r01 + r10) / k, (r02 + r20) / k)
-    elif r11 > r22:
-        k = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
-        q = ((r02 - r20) / k, (r01 + r10) / k, 0.25 * k, (r12 + r21) / k)
-    else:
-        k = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
-        q = ((r10 - r01) / k, (r02 + r20) / k, (r12 + r21) / k, 0.25 * k)
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    f = (-1.0 if q[0] < 0 else 1.0) / n
-    return np.array([q[0] * f, q[1] * f, q[2] * f, q[3] * f])
+    return np.array(rot_to_quat((xx, yx, zx, xy, yy, zy, xz, yz, zz)))  # the matrix with columns x, y, z
 
 
 def _nan_to_zero(v) -> np.ndarray:

@@ -8,6 +8,7 @@ mission-frame point maps to the plant's ENU frame by `Flight.mission_to_plant`.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import pathlib
@@ -15,6 +16,7 @@ import socket
 import sys
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -208,6 +210,52 @@ class Pilot:
         self._stop.set()
         self._thread.join(2)
         self.conn.close()
+
+
+#: PX4 parameters of the piloted flights (test_e2e, test_abort_e2e): height from vision, offboard
+#: loss -> Land after 0.5 s, disarm 2 s after landing; COM_RC_OVERRIDE bit 1: sticks take over from
+#: OFFBOARD (PX4 default 1: auto modes only)
+PILOTED_PARAMS = {"EKF2_HGT_REF": 3, "COM_OBL_RC_ACT": 4, "COM_OF_LOSS_T": 0.5, "COM_DISARM_LAND": 2.0,
+                  "COM_RC_OVERRIDE": 3}
+#: VO stale after 0.35 s, grace 1 s (defaults 0.2 s, 0.5 s): on this shared 2-core machine the mock
+#: runs up to its max_behind_s = 0.25 s behind the wall clock, and its camera's capture times with it.
+SLOW_MOCK_SETS = ("--set", "failsafe.vo_stale_s=0.35", "--set", "failsafe.vo_grace_s=1.0")
+
+
+@dataclass
+class PilotedStack:
+    """sitl_mock, the scripted pilot on its GCS link and the daemon, all up (`piloted_stack`)."""
+
+    mock: Mock
+    pilot: Pilot
+    daemon: Daemon
+
+    def diag(self) -> str:
+        """Both status answers and the daemon's log tail, for a wait that fails."""
+        return (f"daemon: {try_or_none(self.daemon.status)}\nmock: {try_or_none(self.mock.status)}\n"
+                f"daemon log:\n{self.daemon.proc.text()[-2500:]}")
+
+
+@contextlib.contextmanager
+def piloted_stack(tmp: pathlib.Path, daemon_extra=(), mock_config: pathlib.Path | None = None):
+    """The piloted e2e rig: sitl_mock (vision-only, `PILOTED_PARAMS`, ``mock_config``), a `Pilot` and
+    the daemon (`SLOW_MOCK_SETS`, then ``daemon_extra``) as processes; yields a `PilotedStack` once
+    the mock answers and the daemon's control socket does; stops the daemon (its latest process, a
+    test may restart it), the pilot and the mock on the way out."""
+    mock = Mock(tmp, PILOTED_PARAMS, config=mock_config)
+    pilot = daemon = None
+    try:
+        wait_for("mock up", lambda: try_or_none(mock.status), 15)
+        pilot = Pilot(mock)
+        daemon = Daemon(tmp, mock, [*SLOW_MOCK_SETS, *daemon_extra])
+        daemon.wait_socket()
+        yield PilotedStack(mock, pilot, daemon)
+    finally:
+        if daemon is not None:
+            daemon.proc.stop()
+        if pilot is not None:
+            pilot.close()
+        mock.proc.stop()
 
 
 def try_or_none(f):

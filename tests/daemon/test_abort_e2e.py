@@ -18,15 +18,13 @@ import threading
 
 import pytest
 
-from tests.daemon.harness import Daemon, Mock, Pilot, wait_for, try_or_none
+from tests.daemon.harness import Daemon, Mock, piloted_stack, wait_for
 
 pytestmark = pytest.mark.e2e
 
-PARAMS = {"EKF2_HGT_REF": 3, "COM_OBL_RC_ACT": 4, "COM_OF_LOSS_T": 0.5, "COM_DISARM_LAND": 2.0, "COM_RC_OVERRIDE": 3}
-DAEMON_EXTRA = ["--set", "failsafe.vo_stale_s=0.35", "--set", "failsafe.vo_grace_s=1.0",
-                # a parameter PX4 never answers: each engage awaits it (2 s), then the daemon's own
-                # config overrides that failed row (preflight.override) so the engage would go on
-                "--set", "preflight.params={NO_SUCH_PARAM: {eq: 1}}", "--set", "preflight.override=true"]
+# a parameter PX4 never answers: each engage awaits it (2 s), then the daemon's own config overrides
+# that failed row (preflight.override) so the engage would go on
+DAEMON_EXTRA = ["--set", "preflight.params={NO_SUCH_PARAM: {eq: 1}}", "--set", "preflight.override=true"]
 
 
 class Watch(threading.Thread):
@@ -75,14 +73,8 @@ def _engage_then_land(daemon: Daemon, engage: dict) -> tuple[dict, dict]:
 
 
 def test_land_wins_over_a_pending_engage_on_the_ground_and_in_the_air(tmp_path):
-    mock = Mock(tmp_path, PARAMS)
-    pilot = daemon = None
-    try:
-        wait_for("mock up", lambda: try_or_none(mock.status), 15)
-        pilot = Pilot(mock)
-        daemon = Daemon(tmp_path, mock, DAEMON_EXTRA)
-        daemon.wait_socket()
-        diag = lambda: f"daemon: {try_or_none(daemon.status)}\nmock: {try_or_none(mock.status)}\n{daemon.proc.text()[-2500:]}"
+    with piloted_stack(tmp_path, DAEMON_EXTRA) as rig:
+        mock, pilot, daemon, diag = rig.mock, rig.pilot, rig.daemon, rig.diag
         wait_for("VO fused, link up", lambda: (lambda s: s["vo_ok"] and s["vehicle_link_ok"])(daemon.status())
                  and mock.status()["estimate"]["xy_valid"], 30, diag=diag)
 
@@ -117,9 +109,4 @@ def test_land_wins_over_a_pending_engage_on_the_ground_and_in_the_air(tmp_path):
         assert watch.modes == ["taken_over", "landing", "idle"], watch.modes
         log = daemon.proc.text()
         assert log.count("engage_cancelled") == 2 and "Traceback" not in log
-    finally:
-        for part in (daemon, pilot):
-            if part is not None:
-                (part.proc.stop if hasattr(part, "proc") else part.close)()
-        mock.proc.stop()
 

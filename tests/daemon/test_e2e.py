@@ -25,17 +25,11 @@ import pytest
 
 from companion.frames import euler_from_quat
 from companion.daemon.recorder import read_mcap
-from tests.daemon.harness import Daemon, Mock, Pilot, mission_to_plant, rmse, truth_window, wait_for, try_or_none
+from tests.daemon.harness import mission_to_plant, piloted_stack, rmse, truth_window, wait_for
 
 pytestmark = pytest.mark.e2e
 
-# COM_RC_OVERRIDE bit 1: sticks take over from OFFBOARD (PX4 default 1: auto modes only)
-PARAMS = {"EKF2_HGT_REF": 3, "COM_OBL_RC_ACT": 4, "COM_OF_LOSS_T": 0.5, "COM_DISARM_LAND": 2.0, "COM_RC_OVERRIDE": 3}
-# VO stale after 0.35 s, grace 1 s (defaults 0.2 s, 0.5 s): on this shared 2-core machine the mock
-# runs up to its max_behind_s = 0.25 s behind the wall clock, and its camera's capture times with it.
-DAEMON_EXTRA = ["--set", "failsafe.vo_stale_s=0.35",
-                "--set", "failsafe.vo_grace_s=1.0",
-                "--set", "failsafe.geofence={min_enu_m: [-3, -3, -1], max_enu_m: [3, 3, 2.2]}"]
+DAEMON_EXTRA = ["--set", "failsafe.geofence={min_enu_m: [-3, -3, -1], max_enu_m: [3, 3, 2.2]}"]
 
 
 @pytest.fixture(scope="module")
@@ -43,30 +37,16 @@ def rig(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("e2e")
     # the camera as separate hardware: its clock 3 h off and 100 ppm fast (its world 30 deg off, the default)
     (tmp / "camera.yaml").write_text("camera: {clock_offset_s: 10800, clock_drift_ppm: 100, clock_jitter_us: 100}\n")
-    mock = Mock(tmp, PARAMS, config=tmp / "camera.yaml")
-    pilot = daemon = None
-    try:
-        wait_for("mock up", lambda: try_or_none(mock.status), 15)
-        pilot = Pilot(mock)
-        daemon = Daemon(tmp, mock, DAEMON_EXTRA)
-        daemon.wait_socket()
-        st0 = mock.status()
+    with piloted_stack(tmp, DAEMON_EXTRA, mock_config=tmp / "camera.yaml") as stack:
+        st0 = stack.mock.status()
         # the VIO world's x axis is the camera's heading at start turned by the camera's frame_yaw_deg
-        rig = {"tmp": tmp, "mock": mock, "pilot": pilot, "daemon": daemon, "p0": np.array(st0["p_enu_m"]),
+        yield {"tmp": tmp, "mock": stack.mock, "pilot": stack.pilot, "daemon": stack.daemon, "stack": stack,
+               "p0": np.array(st0["p_enu_m"]),
                "yaw0": float(euler_from_quat(st0["q_enu_flu"])[2]) + math.radians(st0["camera"]["frame_yaw_deg"])}
-        yield rig
-        daemon = rig["daemon"]  # a test may have restarted it
-    finally:
-        for part in (daemon, pilot):
-            if part is not None:
-                (part.proc.stop if hasattr(part, "proc") else part.close)()
-        mock.proc.stop()
-
 
 
 def _diag(rig):
-    return lambda: (f"daemon: {try_or_none(rig['daemon'].status)}\nmock: {try_or_none(rig['mock'].status)}\n"
-                    f"daemon log:\n{rig['daemon'].proc.text()[-2500:]}")
+    return rig["stack"].diag
 
 
 def _engage_takeoff(rig, alt=1.0):

@@ -53,8 +53,9 @@ def test_seq_gaps_and_record_drops_from_a_real_mcap(tmp_path):
     assert whole["loop_share"] == round(30 / 29, 3), whole  # 30 loops ran (3 of them lost) in 29 periods
     # the lost loops lie between seq 7 (70 ms) and 11 (110 ms): a window holding only them counts them
     assert lost_in(runs, T1 + 75 * MS, T1 + 105 * MS)["seq_gaps"] == 3
+    assert lost_in(runs, T1 + 100 * MS, T1 + 290 * MS)["seq_gaps"] == 3  # a gap overlapping the window: whole
     assert lost_in(runs, T1, T1 + 70 * MS)["records_lost"] == 0
-    after = lost_in(runs, T1 + 120 * MS, T1 + 290 * MS)
+    after = lost_in(runs, T1 + 115 * MS, T1 + 290 * MS)
     assert after["records_lost"] == 0 and after["record_drops"] == 0, after  # the counter did not rise there
 
 

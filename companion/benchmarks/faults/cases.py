@@ -217,6 +217,12 @@ def disk_full(rig: Rig, name: str) -> Result:
         shutil.rmtree(moved, ignore_errors=True)
     t_free = time.monotonic_ns()
     r = watch(rig, name, anchor, t_on, after_ns=t_free)
+    # "recording resumed" is judged on loop records made 2 s after the disk came back (runner._post):
+    # the case lasts until the daemon's status, sampled after then, says its recorder is writing (else
+    # the end of the run could come first: the cases after this one take ~1.5 s; not resumed in 10 s: judged so)
+    resumed = lambda: rig.dstat[-1].t_ns > t_free + 2_200_000_000 and not rig.dstat[-1].data["recorder"]["failing"]  # noqa: E731
+    with contextlib.suppress(TimeoutError):
+        wait_until(resumed, 10, "the daemon's recorder writing again", watch=rig.stack, interval_s=0.05)
     r.extra.update(disk=how, t_free_ns=t_free)
     r.window = (t_on, t_free + 2_000_000_000)
     return r

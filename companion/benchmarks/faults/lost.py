@@ -6,7 +6,7 @@ deadline makes no loop and no seq: companion.daemon.loop.FixedRateScheduler), so
 daemon made and its file lacks is a missing seq number:
 
 * **seq gaps**: numbers missing between two records of one daemon process (a full queue, a failed
-  write, a file cut by a crash); each is placed in time between its two neighbours;
+  write, a file cut by a crash); a case's window counts each gap that overlaps it, whole;
 * **after the file's last record**: numbers below the daemon's own loop counter (``status.loops``,
   sampled by the rig at 5 Hz) that no record of that process carries: a recording that stopped
   while the daemon ran on. Compared by seq number, not by time (the counter is read at an unknown
@@ -88,41 +88,56 @@ def _counter_of(runs: list[list[Loop]], status) -> list[list[tuple[int, int]]]:
     return out
 
 
-def missing(run: list[Loop], counter: list[tuple[int, int]] = ()) -> tuple[list[float], list[float]]:
-    """The estimated times (ns) of the loops of ``run`` that the file lacks: (within, after): seq gaps
-    between its records, and numbers after its last record up to the loop counter's samples."""
-    within: list[float] = []
-    for a, b in zip(run, run[1:]):
-        n = b.seq - a.seq
-        within += [a.t_mono_ns + k * (b.t_mono_ns - a.t_mono_ns) / n for k in range(1, n)]
-    after: list[float] = []
+@dataclass(frozen=True)
+class Gap:
+    """``n`` loops the file lacks, made between ``t_after_ns`` (the record before them) and
+    ``t_before_ns`` (the record after them, or the counter sample that counted them)."""
+
+    t_after_ns: int
+    t_before_ns: int
+    n: int
+    tail: bool  # after the file's last record (known from the counter)
+
+    def times(self) -> list[float]:
+        """Each lost loop's estimated time (ns), evenly between the two ends (the loop's rate)."""
+        k_end = self.n if self.tail else self.n + 1  # a tail's last loop is the counter's
+        return [self.t_after_ns + k * (self.t_before_ns - self.t_after_ns) / k_end for k in range(1, self.n + 1)]
+
+
+def missing(run: list[Loop], counter: list[tuple[int, int]] = ()) -> list[Gap]:
+    """The loops of ``run`` that its file lacks: the seq gaps between its records, and the numbers
+    after its last record up to the loop counter's samples (``(t_ns, loops)``)."""
+    gaps = [Gap(a.t_mono_ns, b.t_mono_ns, b.seq - a.seq - 1, False) for a, b in zip(run, run[1:]) if b.seq - a.seq > 1]
     last_seq, last_t = run[-1].seq, run[-1].t_mono_ns
     for t, loops in sorted(counter):
         top = loops - 1  # seq of the last loop the counter had counted
         if top > last_seq and t > last_t:
-            n = top - last_seq
-            after += [last_t + k * (t - last_t) / n for k in range(1, n + 1)]
+            gaps.append(Gap(last_t, t, top - last_seq, True))
             last_seq, last_t = top, t
-    return within, after
+    return gaps
 
 
 def lost_in(runs: list[list[Loop]], t0_ns: int, t1_ns: int, status=(), rate_hz: float = RATE_HZ) -> dict:
-    """The loop records lost between ``t0_ns`` and ``t1_ns`` (each daemon process on its own):
-    ``records_lost`` = ``seq_gaps`` + ``after_last_record`` (module docstring); ``record_drops``,
-    the rise of the loop records' drop counter over the window; ``loop_share``, the loops the
-    daemon ran (present or lost) per period of the window (missed deadlines lower it)."""
+    """The loop records lost around ``t0_ns`` .. ``t1_ns`` (each daemon process on its own): every
+    gap that overlaps the window counts whole (a full disk also loses the unflushed loops made just
+    before its onset); ``records_lost`` = ``seq_gaps`` + ``after_last_record`` (module docstring);
+    ``record_drops``, the rise of the loop records' drop counter over the window; ``loop_share``,
+    the loops the daemon ran in the window (present or lost) per period (missed deadlines lower it)."""
     counters = _counter_of(runs, status)
     gaps = after = ran = drops = 0
     for run, counter in zip(runs, counters):
-        within, tail = missing(run, counter)
-        gaps += sum(1 for t in within if t0_ns <= t <= t1_ns)
-        after += sum(1 for t in tail if t0_ns <= t <= t1_ns)
+        for g in missing(run, counter):
+            if g.t_after_ns < t1_ns and g.t_before_ns > t0_ns:
+                if g.tail:
+                    after += g.n
+                else:
+                    gaps += g.n
+                ran += sum(1 for t in g.times() if t0_ns <= t <= t1_ns)
         inside = [m for m in run if t0_ns <= m.t_mono_ns <= t1_ns]
         ran += len(inside)
         if inside:
             before = [m.record_drops for m in run if m.t_mono_ns < t0_ns]
             drops += inside[-1].record_drops - (before[-1] if before else 0)
-    ran += gaps + after
     share = ran / max(1.0, (t1_ns - t0_ns) * 1e-9 * rate_hz)
     return {"records_lost": gaps + after, "seq_gaps": gaps, "after_last_record": after,
             "record_drops": max(0, drops), "loop_share": round(share, 3)}

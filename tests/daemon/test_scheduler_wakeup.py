@@ -15,10 +15,11 @@ from companion.daemon.wakeup import make_waiter, set_timer_slack, timer_slack_ns
 
 @pytest.mark.parametrize("wake", ["timerfd", "thread", "sleep"])
 def test_wakes_on_the_deadline_grid_never_early(wake):
-    seen = []
+    seen, missed_before = [], []  # missed_before: the scheduler's count when each step starts
 
     def step(seq, deadline_ns, period_s):
         seen.append((seq, deadline_ns, time.monotonic_ns()))
+        missed_before.append(sched.stats.missed_deadlines)
         if seq == 5:
             time.sleep(0.013)  # an overrun: the next deadlines are skipped, never bunched
 
@@ -34,7 +35,9 @@ def test_wakes_on_the_deadline_grid_never_early(wake):
     assert all(now >= d for _, d, now in seen), "woke before its deadline"
     steps = [(b[1] - a[1]) // period for a, b in zip(seen, seen[1:])]
     assert steps[5] >= 4  # 13 ms at a 4 ms period: at least 3 deadlines skipped after loop 5
-    assert sum(s - 1 for s in steps) == sched.stats.missed_deadlines and sched.stats.overruns >= 1
+    # the deadlines skipped between the steps seen are the ones counted (a late last step, under
+    # load, counts its own skips after it, which no step shows)
+    assert sum(s - 1 for s in steps) == missed_before[-1] and sched.stats.overruns >= 1
 
 
 def test_injected_clock_uses_sleep_and_unknown_wake_is_refused():

@@ -12,7 +12,10 @@ acceleration feedback's filter restarts where the daemon's did: the daemon's own
 file is not seen), and the filter also sees the velocities of the control steps before the first
 snapshot (it is not part of the snapshot; a file that begins mid-flight, e.g. a rotated file read
 alone, starts it fresh where the daemon's had memory). The recorded ``u_p``, ``thrust_norm`` and
-``q_d_ned_frd`` must come out again; `replay` returns the largest differences (0 = exact).
+``q_d_ned_frd`` must come out again; `replay` returns the largest differences (0 = exact). Files of
+wire version 3 (issue 14) record ``u_p`` and ``thrust_norm`` in float32 (as ``q_d_ned_frd``; the
+thrust reaches PX4 as a float32 anyway): the replayed values are compared after the same rounding,
+so EXACT means bit for bit at the recorded precision; older files (float64) are compared as they are.
 
 What-if (`replay_config`): the same logged inputs (open loop: the estimate does not respond to the
 new commands) through the controller of ``OTHER.yaml`` with the file's failsafe limits. Its state
@@ -98,6 +101,7 @@ def replay(path: str) -> dict:
     n = unreplayed = 0
     worst = {"u_p": 0.0, "thrust_norm": 0.0, "q_d_ned_frd": 0.0}
     prev, synced = None, True
+    f32_outputs = c.wire_versions.get("/loop", 1) >= 3
     for _, r in loop_records(c):
         if prev is not None and r.seq != prev + 1:
             synced = False  # the state after a gap is unknown until the next snapshot
@@ -122,11 +126,19 @@ def replay(path: str) -> dict:
         if math.isnan(k.thrust_norm):  # a non-finite command was recorded (and not sent)
             worst["thrust_norm"] = max(worst["thrust_norm"], 0.0 if not cmd.finite else math.inf)
             continue
-        worst["u_p"] = max(worst["u_p"], float(np.max(np.abs(cmd.target.u_p - k.u_p))))
-        worst["thrust_norm"] = max(worst["thrust_norm"], abs(cmd.thrust_norm - k.thrust_norm))
+        u_p, thrust = cmd.target.u_p, cmd.thrust_norm
+        if f32_outputs:  # wire version 3 records them in float32: compared after the same rounding
+            u_p, thrust = _f32(u_p), float(_f32(thrust))
+        worst["u_p"] = max(worst["u_p"], float(np.max(np.abs(u_p - k.u_p))))
+        worst["thrust_norm"] = max(worst["thrust_norm"], abs(thrust - k.thrust_norm))
         worst["q_d_ned_frd"] = max(worst["q_d_ned_frd"], float(np.max(np.abs(cmd.q_d_ned_frd - k.q_d_ned_frd))))
     return {"file": str(path), "from_seq": first, "snapshots": len(by_seq), "steps": n, "max_abs_diff": worst,
             "complete_file": c.complete, "unreplayed_after_gap": unreplayed, "problems": [str(p) for p in c.problems]}
+
+
+def _f32(x):
+    """``x`` rounded to float32 and back (float64): what wire version 3 records of u_p and thrust_norm."""
+    return np.asarray(x, dtype=np.float32).astype(np.float64)
 
 
 def loop_control(cascade, est, ref, adapt: bool, cmd):

@@ -43,7 +43,8 @@ from companion.daemon.mcap_bytes import (KNOWN_OUTSIDE, MAGIC, MAX_CHUNK_BYTES, 
                                          OP_FOOTER, OP_HEADER, OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA,
                                          OP_STATISTICS, BadRecord, crc_of, Cursor, implied_length, inflate, metadata_crc)
 
-from companion.daemon.record_wire import decode_json as _json, decoder_for as _decoder, out_topic as _out_topic  # noqa: E402
+from companion.daemon.record_wire import (VoReadState, WithSamples, decode_json as _json,  # noqa: E402
+                                         decoder_for as _decoder, out_topic as _out_topic)
 from companion.daemon.ros1_codec import SchemaError  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -87,6 +88,8 @@ class McapContents:
     problems: tuple[Problem, ...] = ()
     #: topic -> message encoding of its channel (``json``, ``ros1``) as found in the file
     encodings: dict[str, str] = field(default_factory=dict)
+    #: topic -> the ``WIRE_VERSION`` constant of its ros1msg schema (our binary channels; 1: none)
+    wire_versions: dict[str, int] = field(default_factory=dict)
 
     @property
     def damaged(self) -> bool:
@@ -110,6 +113,13 @@ class _State:
     schemas: dict[int, tuple[str, str, bytes]] = field(default_factory=dict)  # id -> (name, encoding, data)
     decoders: dict[int, Any] = field(default_factory=dict)  # channel id -> (out topic, decode(bytes) -> value)
     encodings: dict[str, str] = field(default_factory=dict)
+    wire_versions: dict[str, int] = field(default_factory=dict)
+    vo_state: VoReadState = field(default_factory=VoReadState)  # the VO clock mapping so far (wire version 3)
+
+    def damage_gap(self) -> None:
+        """After damage: sequence gaps are that damage (reported once), the VO clock is not known."""
+        self.last_seq.clear()
+        self.vo_state.reset()
 
     def problem(self, offset: int, kind: str, what: str, skipped: str) -> None:
         p = Problem(self.path, offset, kind, what, skipped)
@@ -130,7 +140,10 @@ class _State:
         encoding = c.string()
         c.string_map()
         self.encodings.setdefault(_out_topic(topic), encoding)
-        self.decoders[cid] = (_out_topic(topic), _decoder(encoding, self.schemas.get(sid)))
+        schema = self.schemas.get(sid)
+        if encoding == "ros1" and schema is not None:
+            self.wire_versions.setdefault(_out_topic(topic), _wire_version(schema[2]))
+        self.decoders[cid] = (_out_topic(topic), _decoder(encoding, self.schemas.get(sid), self.vo_state))
 
     def message(self, c: Cursor, offset: int) -> None:
         cid, seq, log_time, _pub = c.u16(), c.u32(), c.u64(), c.u64()
@@ -140,6 +153,7 @@ class _State:
         try:
             value = decode(data, log_time)
         except (ValueError, RecursionError, SchemaError) as exc:
+            self.vo_state.reset()  # it may have carried a VO clock mapping: the later samples' is not known
             self.problem(offset, "damaged", f"a message on {topic} (sequence {seq}, log time {log_time}) does not "
                                             f"decode ({type(exc).__name__}: {str(exc)[:80]})", "this message skipped")
             return
@@ -148,7 +162,24 @@ class _State:
             self.problem(offset, "missing", f"{topic}: sequence jumps from {prev[0]} to {seq}",
                          f"{seq - prev[0] - 1} messages of {topic} are not in the file (lost before or in writing)")
         self.last_seq[cid] = (seq, offset)
+        if isinstance(value, WithSamples):  # wire version 3: a /loop record and the VO samples it carried
+            self.messages.setdefault(topic, []).append((log_time, value.value))
+            self.messages.setdefault("/vo", []).extend(value.samples)
+            return
         self.messages.setdefault(topic, []).append((log_time, value))
+
+
+def _wire_version(schema_text: bytes) -> int:
+    """The ``uint8 WIRE_VERSION=N`` constant of a schema (record_wire; 1: none, as before version 2)."""
+    for line in schema_text.split(b"\n"):
+        if line.startswith(b"uint8 WIRE_VERSION="):
+            try:
+                return int(line.partition(b"=")[2])
+            except ValueError:
+                return 1
+        if line.startswith(b"====="):
+            break
+    return 1
 
 
 def _parse_chunk(st: _State, body, offset: int) -> list[tuple[int, Cursor]]:
@@ -258,7 +289,7 @@ def read_mcap(path: str | pathlib.Path, topics: Iterable[str] = (), *, max_chunk
             complete = _walk(mm, size, st)
     if strict and any(p.kind != "truncated" for p in st.problems):
         raise McapDamaged(st.problems)
-    return McapContents(st.messages, st.metadata, complete, tuple(st.problems), st.encodings)
+    return McapContents(st.messages, st.metadata, complete, tuple(st.problems), st.encodings, st.wire_versions)
 
 
 def _walk(mm, size: int, st: _State) -> bool:
@@ -316,7 +347,7 @@ def _walk(mm, size: int, st: _State) -> bool:
                     st.problem(pos, "damaged", f"chunk of {length} bytes: {exc}",
                                f"chunk skipped: {detail}, log time {t0}..{t1} ns")
                     st.read_count += n
-                    st.last_seq.clear()  # the gap after it is this damage, reported once
+                    st.damage_gap()  # the gap after it is this damage, reported once
                     pos = end
                     continue
                 for iop, c in inner:
@@ -371,7 +402,7 @@ def _cut(st: _State, pos: int, size: int, closed: bool, what: str) -> None:
 
 def _resync(st: _State, pos: int, data_end: int, index, closed: bool, what: str, kind: str) -> int | None:
     """After a record whose framing cannot be trusted: the next chunk of the chunk index, or None (stop)."""
-    st.last_seq.clear()  # the gap after it is this damage, reported once
+    st.damage_gap()  # the gap after it is this damage, reported once
     nxt = next((o for o, _, _ in index if o > pos), None)
     if nxt is not None:
         skipped = [(o, t0, t1) for o, t0, t1 in index if pos <= o < nxt]

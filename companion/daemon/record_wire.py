@@ -28,10 +28,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from companion.daemon.record_vo import VO, REL_NS_MAX, VoReadState, VoWriteState, _pack, encode_vo, vo_dict  # noqa: F401
 from companion.daemon.records import LoopControl, LoopRecord
 from companion.daemon.ros1_codec import Layout, SchemaError, decoder_from_schema
 
@@ -91,28 +92,25 @@ def _loop_wire() -> list[tuple[str, str, int, str, bool]]:
 
 _LOOP_WIRE = _loop_wire()
 LOOP = Layout("companion/LoopRecord", [(r, c, n) for n, _, c, r, _ in _LOOP_WIRE],
-              _LOOP_STRINGS,
+              _LOOP_STRINGS, arrays=[(VO, "vo")],
               comment="One control loop (companion.daemon.records.LoopRecord). ENU/FLU unless a name says ned;\n"
                       "thrust_norm 0..1; NaN: not known; the control fields only mean something when has_control.\n"
                       "Not written, derived (wire version 2): t_mono_ns = log time + t_mono_after_log_ns,\n"
-                      "deadline_ns = t_mono_ns - late_ns, e_p_enu_m = p_enu_m - ref_p_enu_m.",
-              constants=("uint8 WIRE_VERSION=2",))
+                      "deadline_ns = t_mono_ns - late_ns, e_p_enu_m = p_enu_m - ref_p_enu_m.\n"
+                      "vo (wire version 3): the VO samples received since the previous /loop record.",
+              constants=("uint8 WIRE_VERSION=3",))
 _NO_CONTROL_VALUE = {"bool": False, "int": 0}
 
 
-def _pack(layout: Layout, vals: list, strings) -> bytes:
-    try:
-        return layout.encode(vals, strings)
-    except OverflowError:  # a finite value beyond float32's range: written as +-inf, as numpy rounds it
-        vals = [math.copysign(math.inf, v) if isinstance(v, float) and math.isfinite(v) and abs(v) > 3.4e38 else v
-                for v in vals]
-        return layout.encode(vals, strings)
-
-
-def encode_loop(rec: LoopRecord, log_time_ns: int | None = None) -> bytes:
-    """One `LoopRecord` as a ``companion/LoopRecord`` ros1 message (module docstring: wire version 2);
-    ``log_time_ns``: the message's log time (None: ``rec.t_mono_ns``, as the daemon offers it)."""
+def encode_loop(rec: LoopRecord, log_time_ns: int | None = None, vo=(), state: VoWriteState | None = None) -> bytes:
+    """One `LoopRecord` as a ``companion/LoopRecord`` ros1 message (module docstring: wire version 3);
+    ``log_time_ns``: the message's log time (None: ``rec.t_mono_ns``, as the daemon offers it);
+    ``vo``: the samples it carries, ``(receive time ns, /vo dict)`` each, within `REL_NS_MAX` of the
+    log time (companion.daemon.record_vo; ``state``: the file's clock mapping as last written)."""
     t = rec.t_mono_ns
+    log = t if log_time_ns is None else int(log_time_ns)
+    state = VoWriteState() if state is None else state
+    samples = [encode_vo(d, r, r - log, state) for r, d in vo]
     c = rec.control
     vals: list = []
     for name, kind, count, _, in_control in _LOOP_WIRE:
@@ -131,7 +129,7 @@ def encode_loop(rec: LoopRecord, log_time_ns: int | None = None) -> bytes:
             vals.extend(v.tolist() if hasattr(v, "tolist") else v)
         else:
             vals.append(_NAN if v is None else v)
-    return _pack(LOOP, vals, (str(getattr(rec, s)) for s in _LOOP_STRINGS))
+    return _pack(LOOP, vals, [str(getattr(rec, s)) for s in _LOOP_STRINGS], (samples,))
 
 
 def _jsonable(v: Any) -> Any:
@@ -148,9 +146,23 @@ def _sub(a, b):
     return [None if x is None or y is None else x - y for x, y in zip(a, b)]
 
 
-def loop_dict(m: dict, log_time_ns: int | None = None) -> dict:
-    """A decoded ``companion/LoopRecord`` (wire version 1 or 2) as the JSON /loop object
-    (`LoopRecord.to_dict` shape), the derived fields of version 2 computed (module docstring)."""
+class WithSamples(NamedTuple):
+    """A decoded /loop message of wire version 3: the /loop object and the /vo samples it carried
+    (``(receive time ns, /vo dict)``; the reader files them under ``/vo``)."""
+
+    value: dict
+    samples: list
+
+
+def loop_dict(m: dict, log_time_ns: int | None = None, state: VoReadState | None = None):
+    """A decoded ``companion/LoopRecord`` (wire version 1, 2 or 3) as the JSON /loop object
+    (`LoopRecord.to_dict` shape), the derived fields of version 2 computed (module docstring);
+    version 3: a `WithSamples` (the embedded /vo samples as dicts, ``state``: the file's clock)."""
+    if "vo" in m:
+        t = int(log_time_ns or 0)
+        state = VoReadState() if state is None else state
+        samples = [(t + v["recv_after_log_ns"], vo_dict(v, t + v["recv_after_log_ns"], state)) for v in m["vo"]]
+        return WithSamples(loop_dict({k: x for k, x in m.items() if k != "vo"}, log_time_ns), samples)
     if "t_mono_ns" not in m and "t_mono_after_log_ns" in m:  # version 2
         m = dict(m)
         m["t_mono_ns"] = int(log_time_ns or 0) + m["t_mono_after_log_ns"]
@@ -169,91 +181,6 @@ def loop_dict(m: dict, log_time_ns: int | None = None) -> dict:
     if m.get("has_control"):
         for name, _, _, _ in _CONTROL_PLAN:
             out[name] = _jsonable(m.get(name))
-    return out
-
-
-# --------------------------------------------------------------------- /vo
-_VO_CLOCK = [("bool", 0, "clock_converged"), ("float64", 0, "clock_offset_s"), ("float32", 0, "clock_drift_ppm"),
-             ("float32", 0, "clock_latency_ms"), ("float32", 0, "clock_timesync_rtt_ms"),
-             ("int32", 0, "clock_reacquisitions"), ("int32", 0, "clock_timesync_samples"),
-             ("int32", 0, "clock_timesync_resets")]
-_VO_FIXED = [("int64", 0, "seq"), ("int64", 0, "capture_time_us"), ("int64", 0, "stamp_us"),
-             ("int32", 0, "reset_counter"), ("int32", 0, "quality"), ("float32", 0, "pose_var_m2"),
-             ("float32", 3, "p_enu_m"), ("float32", 4, "q_enu_flu"), ("float32", 3, "v_enu_m_s"),
-             ("float32", 3, "omega_flu_rad_s"), ("bool", 0, "accepted"), ("bool", 0, "has_pose"),
-             ("bool", 0, "has_clock")]
-_VO_STRINGS = ("frame", "source", "reason", "clock_clock", "clock_method")
-#: wire version 2: flags and the clock's slow fields first, then times relative to the log time and
-#: the clock offset (module docstring), the latency, the noisy pose last
-_VO_WIRE = [("bool", 0, "accepted"), ("bool", 0, "has_pose"), ("bool", 0, "has_clock"), ("bool", 0, "stamp_kept"),
-            ("int32", 0, "reset_counter"), ("int32", 0, "quality"), ("float32", 0, "pose_var_m2"),
-            ("bool", 0, "clock_converged"), ("float64", 0, "clock_offset_s"), ("float32", 0, "clock_drift_ppm"),
-            ("float32", 0, "clock_timesync_rtt_ms"), ("int32", 0, "clock_reacquisitions"),
-            ("int32", 0, "clock_timesync_samples"), ("int32", 0, "clock_timesync_resets"), ("int64", 0, "seq"),
-            ("int64", 0, "stamp_offset_us"), ("int64", 0, "capture_before_log_us"), ("float32", 0, "clock_latency_ms"),
-            ("float32", 3, "p_enu_m"), ("float32", 3, "v_enu_m_s"), ("float32", 4, "q_enu_flu"),
-            ("float32", 3, "omega_flu_rad_s")]
-VO = Layout("companion/VoSample", _VO_WIRE, _VO_STRINGS,
-            comment="A VO sample after conversion to the vehicle frame (ENU/FLU), with its raw fields and its\n"
-                    "source's clock mapping (clock_*: companion.daemon.vo_clock); has_pose false: only the\n"
-                    "rejection (accepted, reason, source) is known. Wire version 2: capture_time_us = log time (us)\n"
-                    "- capture_before_log_us; stamp_us (the sender's stamp) = capture_time_us - stamp_offset_us\n"
-                    "if stamp_kept, else -1.",
-            constants=("uint8 WIRE_VERSION=2",))
-_NAN_V = {3: (_NAN,) * 3, 4: (_NAN,) * 4}
-#: p and v in the order /loop has them (p_enu_m, v_enu_m_s: zstd matches /loop's copy in one run)
-_VO_VECTORS = (("p_enu_m", 3), ("v_enu_m_s", 3), ("q_enu_flu", 4), ("omega_flu_rad_s", 3))
-
-
-def _num(v, default=_NAN):
-    return default if v is None else v
-
-
-def encode_vo(d: dict, log_time_ns: int) -> bytes:
-    """A /vo dict (`VoPose.record`, or a bare rejection) as a ``companion/VoSample`` message (wire
-    version 2); ``log_time_ns``: the log time the message is written with (its capture time is
-    written relative to it)."""
-    has_pose = "seq" in d
-    capture = int(d.get("capture_time_us", 0))
-    log_us = int(log_time_ns) // 1000
-    stamp = int(d.get("stamp_us", -1))
-    clock = d.get("clock")
-    c = clock or {}
-    vals = [bool(d.get("accepted", False)), has_pose, clock is not None, stamp != -1, int(d.get("reset_counter", 0)),
-            int(d.get("quality", 0)), float(_num(d.get("pose_var_m2"))),
-            bool(c.get("converged", False)), float(_num(c.get("offset_s"))), float(_num(c.get("drift_ppm"))),
-            float(_num(c.get("timesync_rtt_ms"))), int(c.get("reacquisitions", 0)), int(c.get("timesync_samples", 0)),
-            int(c.get("timesync_resets", 0)), int(d.get("seq", 0)), capture - stamp if stamp != -1 else 0,
-            log_us - capture if has_pose else 0, float(_num(c.get("latency_ms")))]
-    for name, n in _VO_VECTORS:
-        v = d.get(name)
-        vals.extend(_NAN_V[n] if v is None else (v.tolist() if hasattr(v, "tolist") else [_num(x) for x in v]))
-    strings = (str(d.get("frame", "")), str(d.get("source", "")), str(d.get("reason", "")),
-               str(c.get("clock", "")), str(c.get("method", "")))
-    return _pack(VO, vals, strings)
-
-
-_VO_OUT = [k for _, _, k in _VO_FIXED if k not in ("has_pose", "has_clock")]
-
-
-def vo_dict(m: dict, log_time_ns: int | None = None) -> dict:
-    """A decoded ``companion/VoSample`` (wire version 1 or 2) as the JSON /vo object."""
-    if not m.get("has_pose"):
-        return {"accepted": bool(m.get("accepted")), "reason": m.get("reason", ""), "source": m.get("source", "")}
-    if "capture_before_log_us" in m:  # version 2
-        m = dict(m)
-        m["capture_time_us"] = int(log_time_ns or 0) // 1000 - m["capture_before_log_us"]
-        m["stamp_us"] = m["capture_time_us"] - m["stamp_offset_us"] if m.get("stamp_kept") else -1
-    out = {k: _jsonable(m.get(k)) for k in _VO_OUT}
-    out["accepted"] = bool(out["accepted"])
-    for k in ("frame", "source", "reason"):
-        out[k] = m.get(k, "")
-    if m.get("has_clock"):
-        clock = {"clock": m.get("clock_clock", ""), "method": m.get("clock_method", "")}
-        for _, _, k in _VO_CLOCK:
-            clock[k[6:]] = _jsonable(m.get(k))
-        clock["converged"] = bool(clock["converged"])
-        out["clock"] = clock
     return out
 
 
@@ -295,8 +222,8 @@ class MavlinkLayout:
         return self.layout.encode(vals, (str(d[s]) for s in self.layout.strings))
 
 
-def mavlink_dict(msg_type: str) -> Callable[[dict, int | None], dict]:
-    def to_dict(m: dict, _log_time_ns: int | None = None) -> dict:
+def mavlink_dict(msg_type: str) -> Callable[..., dict]:
+    def to_dict(m: dict, _log_time_ns: int | None = None, _state=None) -> dict:
         return {"mavpackettype": msg_type, **{k: _jsonable(v) for k, v in m.items()}}
     return to_dict
 
@@ -305,8 +232,8 @@ def dict_for_schema(name: str) -> Callable[[dict], dict] | None:
     """The JSON-shaping of a decoded message of our schema ``name`` (None: not one of ours)."""
     if name == LOOP.name:
         return loop_dict
-    if name == VO.name:
-        return vo_dict
+    if name == VO.name:  # a /vo message (version 3: one no /loop record took in)
+        return lambda m, t=None, state=None: vo_dict(m, int(t or 0) + m.get("recv_after_log_ns", 0), state)
     if name.startswith("mavlink/"):
         return mavlink_dict(name[len("mavlink/"):])
     return None
@@ -321,14 +248,16 @@ def out_topic(topic: str) -> str:
     return "/telemetry" if topic.startswith("/telemetry/") else topic
 
 
-def decoder_for(encoding: str, schema: tuple[str, str, bytes] | None):
+def decoder_for(encoding: str, schema: tuple[str, str, bytes] | None, state: VoReadState | None = None):
     """decode(bytes, log_time_ns) -> value for a channel's message encoding and schema (raises on
-    what it cannot read; the log time: wire version 2 writes some times relative to it)."""
+    what it cannot read; the log time: wire versions 2 and 3 write some times relative to it;
+    ``state``: the file's VO clock mapping, shared by its channels, wire version 3)."""
     if encoding == "json":
         return decode_json
+    state = VoReadState() if state is None else state
     if encoding == "ros1" and schema is not None and schema[1] == "ros1msg":
         try:
-            raw = decoder_from_schema(schema[2].decode("utf-8"))
+            raw = decoder_from_schema(schema[2].decode("utf-8"), schema[0])
         except (SchemaError, UnicodeDecodeError, ValueError) as exc:
             text = f"schema {schema[0]!r}: {exc}"
 
@@ -336,7 +265,7 @@ def decoder_for(encoding: str, schema: tuple[str, str, bytes] | None):
                 raise SchemaError(text)
             return fail
         shape = dict_for_schema(schema[0])
-        return (lambda data, _t=None: raw(data)) if shape is None else (lambda data, t=None: shape(raw(data), t))
+        return (lambda data, _t=None: raw(data)) if shape is None else (lambda data, t=None: shape(raw(data), t, state))
 
     def unknown(_data: bytes, _t=None):
         raise SchemaError(f"message encoding {encoding[:20]!r} with schema "

@@ -1,6 +1,7 @@
 """MCAP recorder: every loop, VO sample, telemetry item and event (/loop, /vo, telemetry: binary
 ``ros1``, companion.daemon.record_wire; events, snapshots: JSON). One writer thread owns the file and
-encodes in batches (recorder_topics.encode_message); producers (the control loop, the link) call
+encodes in batches (recorder_topics.encode_message); the VO samples ride in the next /loop record
+(wire version 3, companion.daemon.recorder_vo: one message per loop); producers (the control loop, the link) call
 `Recorder.offer`, which never blocks: a full queue drops the item and counts it (``Recorder.drops``).
 The same bytes go to the sinks (`add_sink`: the live view), on the writer thread.
 
@@ -39,14 +40,17 @@ from mcap.writer import CompressionType, Writer
 
 from companion.daemon.mcap_bytes import ZSTD_LEVEL, writer_zstd
 from companion.daemon.mcap_read import METADATA_CRC_KEY, count_messages_after, metadata_crc
-from companion.daemon.recorder_limits import MAX_ERRORS, LogDirectory, RecorderStats, RejectionLimiter, Sinks  # noqa: F401 (re-exported)
+from companion.daemon.recorder_limits import (MAX_ERRORS, FileEvents, LogDirectory, RecorderStats,  # noqa: F401 (re-exported)
+                                              RejectionLimiter, Sinks)
 from companion.daemon.recorder_topics import (CHANNELS, TOPICS, encode_json, encode_message,  # noqa: F401
                                               loop_records, read_mcap, to_jsonable)
+from companion.daemon.recorder_vo import VoBundler
 
 #: queued items that wake the writer thread without a /loop record (producers other than the daemon)
 WAKE_AT = 64
+_ALL_HELD = ("", 0, None)  # a turn that writes every VO sample still held (at close)
 
-class Recorder:
+class Recorder(FileEvents):
     """Threaded MCAP writer with a bounded, non-blocking input queue.
 
     Parameters
@@ -128,6 +132,8 @@ class Recorder:
         self._seqs: dict[str, int] = {}
         self._rotate_pending = False  # the current file is full: the next one starts with the next snapshot
         self._in_file = self._unflushed = 0  # records in the current file, and since its last flush
+        self._unflushed_msgs: list[int] = []  # records in each message since the last flush (a /loop: 1 + its VO)
+        self._vo = VoBundler()  # VO samples held for the next /loop record
         self._logs = LogDirectory(self.directory, prefix, max_total_bytes)
         self._limiter = RejectionLimiter(rejections_per_s, clock_ns)
         self._lost_at_failure, self._first_error, self._flushed_offset = 0, "", 0
@@ -251,6 +257,8 @@ class Recorder:
             raise
         self._stream, self._writer = stream, w
         self._in_file = self._unflushed = 0
+        self._unflushed_msgs = []
+        self._vo.state.reset()  # a file starts with the VO clock in full
         self._flushed_offset = stream.tell()
         self.stats.files.append(str(path))
 
@@ -276,13 +284,14 @@ class Recorder:
     def sink_errors(self) -> int:
         return self._sinks.errors
 
-    def _add(self, topic: str, t_ns: int, data: bytes) -> None:
+    def _add(self, topic: str, t_ns: int, data: bytes, records: int = 1) -> None:
         self._sinks(topic, t_ns, data)
         n = self._seqs.get(topic, 0)
         self._seqs[topic] = n + 1
-        self.stats.written += 1  # counted first: if the write fails, it is among the unflushed, lost
-        self._in_file += 1
-        self._unflushed += 1
+        self.stats.written += records  # counted first: if the write fails, they are among the unflushed, lost
+        self._in_file += records
+        self._unflushed += records
+        self._unflushed_msgs.append(records)
         self._writer.add_message(self._channels[topic], log_time=t_ns, publish_time=t_ns, data=data, sequence=n)
 
     def _write_event(self, t_ns: int, kind: str, detail: str, **extra: Any) -> None:
@@ -294,29 +303,32 @@ class Recorder:
             if self._writer is None and now >= next_retry:
                 next_retry = now + self.retry_s
                 self._resume(now)
-            if item and self._writer is None:
-                self.stats.lost += 1  # no file: counted, not silently gone
-                if self._sinks:
-                    e = encode_message(item[0], item[2], item[1])
-                    self._sinks(e.channel_topic, item[1], e.data)
+            if item == _ALL_HELD:
+                self._alone(self._vo.take_all())
             elif item:
                 topic, t_ns, obj = item
-                if topic == "/controller/snapshot" and self._rotate_pending:
-                    self._rotate()  # a new file begins with its snapshot: it replays alone
-                try:
-                    e = encode_message(topic, obj, t_ns)
-                except Exception as exc:  # noqa: BLE001 - a record that does not encode: lost, counted, not the file
-                    self.stats.lost += 1
-                    self._note_error(exc)
+                if topic == "/vo":
+                    self._alone(self._vo.hold(t_ns, obj))
+                elif topic == "/loop":
+                    alone, vo = self._vo.take_for(t_ns)
+                    self._alone(alone)
+                    if not self._emit(topic, t_ns, obj, vo) and vo:
+                        self._alone(vo)  # the record did not encode: its samples still go in
                 else:
-                    self._add(e.channel_topic, t_ns, e.data)
+                    if topic == "/controller/snapshot" and self._rotate_pending and self._writer is not None:
+                        self._rotate()  # a new file begins with its snapshot: it replays alone
+                    self._emit(topic, t_ns, obj)
+            else:
+                self._alone(self._vo.due(self.clock_ns()))  # nothing queued: samples no record took in
             if self._writer is not None and now - last_flush >= self.flush_interval_s:
                 self._summarise_suppressed()
                 self._writer.flush()
+                self._vo.state.reset()  # the next chunk starts with the VO clock in full
                 last_flush = now
                 if self._file_gone():
                     raise FileNotFoundError(f"{self.stats.files[-1]}: deleted while being written")
                 self._unflushed = 0
+                self._unflushed_msgs = []
                 self._flushed_offset = self._stream.tell()
                 self.stats.flushes += 1
                 self._enforce_cap()
@@ -334,6 +346,27 @@ class Recorder:
         with self._progress:
             self._progress.notify_all()
         return last_flush, next_retry
+
+    def _emit(self, topic: str, t_ns: int, obj: Any, vo=()) -> bool:
+        """Encode and write one message (``vo``: the samples a /loop record carries); without a file
+        its records are counted lost (the sinks still get it). False: it did not encode (counted)."""
+        records = 1 + len(vo)
+        try:
+            e = encode_message(topic, obj, t_ns, vo=vo, vo_state=self._vo.state)
+        except Exception as exc:  # noqa: BLE001 - a record that does not encode: lost, counted, not the file
+            self.stats.lost += 1
+            self._note_error(exc)
+            return False
+        if self._writer is None:
+            self.stats.lost += records  # no file: counted, not silently gone
+            self._sinks(e.channel_topic, t_ns, e.data)
+        else:
+            self._add(e.channel_topic, t_ns, e.data, records)
+        return True
+
+    def _alone(self, samples) -> None:
+        for t_ns, obj in samples:
+            self._emit("/vo", t_ns, obj)
 
     def _take_batch(self) -> list:
         """Everything queued once woken (`offer`) or after half a flush interval; ``[()]`` when
@@ -379,9 +412,10 @@ class Recorder:
             st.written -= lost  # written counts what is in files
 
     def _readable_tail(self) -> int:
-        """Records of the abandoned file a reader still finds after its last good flush."""
+        """Records of the abandoned file a reader still finds after its last good flush (the messages
+        are written in order: the readable ones are the first of those since the flush)."""
         try:
-            return count_messages_after(self.stats.files[-1], self._flushed_offset)
+            return sum(self._unflushed_msgs[:count_messages_after(self.stats.files[-1], self._flushed_offset)])
         except (OSError, ValueError):
             return 0
 
@@ -391,39 +425,6 @@ class Recorder:
         except (OSError, ValueError):
             return True
 
-    def _resume(self, now: float) -> None:
-        """No file is open: try a new one; the first record says how long and how much was lost."""
-        self._open_next()
-        st = self.stats
-        lost = st.lost - self._lost_at_failure
-        self._write_event(self.clock_ns(), "recording_resumed",
-                          f"after {now - st.failing_since_s:.1f} s without a file: {lost} records lost, "
-                          f"{st.error_count} errors in all (first: {self._first_error}; last: {st.errors[-1]})",
-                          lost=lost)
-        st.failing_since_s = None
-        st.resumed += 1
-        self._rotate_pending = False
-        self.snapshot_requested.set()  # this file must replay alone
-
-    def _enforce_cap(self) -> None:
-        """The directory's total under ``max_total_bytes``: the oldest files deleted, each an event."""
-        for old, size, err in self._logs.trim(pathlib.Path(self.stats.files[-1]), self._stream.tell()):
-            if err is not None:
-                self._write_event(self.clock_ns(), "log_delete_failed", f"{old.name}: {err}")
-                continue
-            self.stats.deleted_files += 1
-            self.stats.deleted_bytes += size
-            self._write_event(self.clock_ns(), "log_deleted", f"{old.name} ({size} bytes): the logs exceeded "
-                              f"recorder.max_total_mb ({self.max_total_bytes / 2**20:g} MiB)", file=old.name, bytes=size)
-
-    def _summarise_suppressed(self) -> None:
-        total = self._limiter.suppressed
-        for topic, n in self._limiter.take_pending().items():
-            self._write_event(self.clock_ns(), "records_suppressed",
-                              f"{topic}: {n} rejection records not written (over recorder.rejections_per_s "
-                              f"{self._limiter.rate_per_s:g}); {total.get(topic, 0)} in all",
-                              topic=topic, count=n, total=total.get(topic, 0))
-
     def _run(self) -> None:
         writer_zstd().set_level(self.zstd_level)  # this thread's chunks (the file opened in start() has none yet)
         last_flush = next_retry = time.monotonic()
@@ -432,7 +433,7 @@ class Recorder:
             batch = self._take_batch()
             if batch[-1] is None:
                 stop = True
-                batch[-1] = ()  # the last turn still flushes and notifies
+                batch[-1:] = [_ALL_HELD, ()]  # the samples still held, then the last turn flushes and notifies
             for item in batch:  # each item as one turn (a failure loses only what it loses)
                 last_flush, next_retry = self._turn(item, last_flush, next_retry)
 

@@ -154,3 +154,41 @@ class Sinks:
                 sink(topic, t_ns, data)
             except Exception:  # noqa: BLE001 - a viewer's failure must not cost a record
                 self.errors += 1
+
+
+class FileEvents:
+    """The recorder's own events about its files (a mixin of companion.daemon.recorder.Recorder,
+    whose state it uses): recording resumed, old logs deleted, rejections suppressed."""
+
+    def _resume(self, now: float) -> None:
+        """No file is open: try a new one; the first record says how long and how much was lost."""
+        self._open_next()
+        st = self.stats
+        lost = st.lost - self._lost_at_failure
+        self._write_event(self.clock_ns(), "recording_resumed",
+                          f"after {now - st.failing_since_s:.1f} s without a file: {lost} records lost, "
+                          f"{st.error_count} errors in all (first: {self._first_error}; last: {st.errors[-1]})",
+                          lost=lost)
+        st.failing_since_s = None
+        st.resumed += 1
+        self._rotate_pending = False
+        self.snapshot_requested.set()  # this file must replay alone
+
+    def _enforce_cap(self) -> None:
+        """The directory's total under ``max_total_bytes``: the oldest files deleted, each an event."""
+        for old, size, err in self._logs.trim(pathlib.Path(self.stats.files[-1]), self._stream.tell()):
+            if err is not None:
+                self._write_event(self.clock_ns(), "log_delete_failed", f"{old.name}: {err}")
+                continue
+            self.stats.deleted_files += 1
+            self.stats.deleted_bytes += size
+            self._write_event(self.clock_ns(), "log_deleted", f"{old.name} ({size} bytes): the logs exceeded "
+                              f"recorder.max_total_mb ({self.max_total_bytes / 2**20:g} MiB)", file=old.name, bytes=size)
+
+    def _summarise_suppressed(self) -> None:
+        total = self._limiter.suppressed
+        for topic, n in self._limiter.take_pending().items():
+            self._write_event(self.clock_ns(), "records_suppressed",
+                              f"{topic}: {n} rejection records not written (over recorder.rejections_per_s "
+                              f"{self._limiter.rate_per_s:g}); {total.get(topic, 0)} in all",
+                              topic=topic, count=n, total=total.get(topic, 0))

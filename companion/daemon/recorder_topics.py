@@ -93,20 +93,24 @@ for _t, _m in _MAVLINK.items():
 CHANNELS: dict[str, tuple[str, str, bytes, str]] = dict(_SCHEMAS)
 
 
-def encode_message(topic: str, obj: Any, log_time_ns: int | None = None) -> Encoded:
+def encode_message(topic: str, obj: Any, log_time_ns: int | None = None, vo=(),
+                   vo_state: record_wire.VoWriteState | None = None) -> Encoded:
     """``obj`` offered on ``topic`` (a record or a dict) as its channel, schema and bytes. /loop
-    takes a `LoopRecord` or a /loop dict (read as `LoopRecord.from_dict`: unknown keys dropped).
+    takes a `LoopRecord` or a /loop dict (read as `LoopRecord.from_dict`: unknown keys dropped)
+    and ``vo``, the VO samples it carries (``(receive time ns, /vo dict)``, wire version 3).
     ``log_time_ns``: the log time the message is written with (/loop and /vo write some times
     relative to it, companion.daemon.record_wire; required for /vo; for /loop None means
-    ``t_mono_ns``, as the daemon offers it)."""
+    ``t_mono_ns``, as the daemon offers it). ``vo_state``: the VO clock mapping as last written
+    in this file (None: written in full)."""
     if topic == "/loop":
         rec = obj if isinstance(obj, LoopRecord) else LoopRecord.from_dict(obj)
-        return Encoded("/loop", *_SCHEMAS["/loop"][:3], "ros1", record_wire.encode_loop(rec, log_time_ns))
+        return Encoded("/loop", *_SCHEMAS["/loop"][:3], "ros1", record_wire.encode_loop(rec, log_time_ns, vo, vo_state))
     if topic == "/vo":
         if log_time_ns is None:
             raise ValueError("encode_message('/vo', ...): the log time is needed "
                              "(the capture time is written relative to it)")
-        return Encoded("/vo", *_SCHEMAS["/vo"][:3], "ros1", record_wire.encode_vo(obj, log_time_ns))
+        state = record_wire.VoWriteState() if vo_state is None else vo_state
+        return Encoded("/vo", *_SCHEMAS["/vo"][:3], "ros1", record_wire.encode_vo(obj, int(log_time_ns), 0, state))
     if topic == "/telemetry" and isinstance(obj, dict):
         m = _MAVLINK.get(obj.get("mavpackettype", ""))
         if m is not None:

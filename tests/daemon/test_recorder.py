@@ -152,3 +152,71 @@ def test_each_rotated_file_begins_with_its_snapshot(tmp_path):
         assert snaps, f"{path.name}: no controller snapshot"
         assert loops and snaps[0][1]["seq"] + 1 == loops[0][1]["seq"], f"{path.name}: a loop record before its snapshot"
     assert all(p.stat().st_size < 2 * 64 * 1024 + 8 * 1024 for p in files)
+
+
+def _sample(seq: int, t_ns: int, offset_s: float = 100.5) -> dict:
+    capture = t_ns // 1000 - 800
+    return {"seq": seq, "capture_time_us": capture, "stamp_us": capture - 100_500_000, "frame": "vio",
+            "pose_var_m2": 4e-6, "source": "udp", "reset_counter": 0, "quality": 100, "p_enu_m": [0.5, 0.25, seq * 0.125],
+            "q_enu_flu": [1.0, 0.0, 0.0, 0.0], "v_enu_m_s": [0.0, 0.0, 0.0], "omega_flu_rad_s": [0.0, 0.0, 0.0],
+            "accepted": True, "reason": "ok",
+            "clock": {"clock": "sender", "method": "one-way", "converged": seq > 5, "offset_s": offset_s,
+                      "drift_ppm": None, "latency_ms": 0.8, "reacquisitions": 0, "timesync_samples": 0,
+                      "timesync_resets": 0, "timesync_rtt_ms": None}}
+
+
+def test_every_vo_sample_offered_is_in_the_file(tmp_path):
+    """Wire version 3 carries the VO samples inside the next /loop record; none is lost where no
+    record comes: before the loop starts, a stretch without records longer than HOLD_NS, more than
+    MAX_HELD at once, a record too far away for the int32 of ns, a record that does not encode,
+    and the samples still held when the recorder closes (each then a /vo message of its own)."""
+    from companion.daemon.mcap_size import size_report
+    from companion.daemon.recorder_vo import HOLD_NS, MAX_HELD
+
+    items, seq, t = [], 0, 10**9
+
+    def vo(k=1, dt=5_000_000, **kw):
+        nonlocal seq, t
+        for _ in range(k):
+            t += dt
+            items.append(("/vo", t, _sample(seq, t, **kw)))
+            seq += 1
+
+    def loop(n, dt=10_000_000):
+        nonlocal t
+        t += dt
+        items.append(("/loop", t, {"seq": n, "t_mono_ns": t, "period_s": 0.01, "mode": "hover", "sent": True}))
+
+    vo(3)  # before the loop starts
+    for n in range(20):  # the loop runs: two samples a record
+        vo(2)
+        loop(n, 1_000_000)
+    vo(int(3 * HOLD_NS / 5_000_000))  # the loop stopped: held longer than HOLD_NS
+    vo(MAX_HELD + 5, dt=10_000)  # a burst
+    vo(1)
+    loop(20, 3 * 10**9)  # 3 s after the sample: beyond the int32 of ns
+    vo(2)
+    items.append(("/loop", t + 1, {"seq": "not a number"}))  # does not encode: its samples still go in
+    vo(1, offset_s=100.75)
+    items.append(("/vo", t + 2, {"accepted": False, "reason": "non-finite", "source": "udp"}))
+    loop(21)
+    vo(4)  # held at close
+    with Recorder(tmp_path, flush_interval_s=1.0, clock_ns=lambda: 0) as rec:
+        for topic, t_ns, obj in items:
+            rec.offer(topic, obj, t_ns)
+        path = rec.current_path
+    c = read_mcap(path, strict=True)
+    offered = [(t_ns, obj) for topic, t_ns, obj in items if topic == "/vo"]
+    got = c.messages["/vo"]
+    assert [t_ns for t_ns, _ in got] == [t_ns for t_ns, _ in offered]
+    for (_, m), (_, o) in zip(got, offered):
+        if "seq" not in o:
+            assert m == o
+            continue
+        assert (m["seq"], m["capture_time_us"], m["stamp_us"], m["p_enu_m"]) == \
+            (o["seq"], o["capture_time_us"], o["stamp_us"], o["p_enu_m"])
+        assert m["clock"] == dict(o["clock"], latency_ms=float(np.float32(0.8)))
+    assert [m["seq"] for _, m in c.messages["/loop"]] == list(range(22))
+    assert rec.stats.written == len(items) - 1 and rec.stats.lost == 1  # the record that did not encode
+    alone = size_report(path)["channels"]["/vo"][0]
+    assert 0 < alone < len(offered) - 40  # the loop's 40 samples rode inside its records

@@ -1,8 +1,9 @@
 """The recorder's binary channels as Foxglove reads them: an independent ROS1 decoder
 (``mcap-ros1-support``, the genpy code Foxglove's ros1 support mirrors) decodes every /loop, /vo
-and /telemetry/NAME message of a real file from the schema text in the file, to the values our
-own reader gives; and replay's premise holds: the control step computes with exactly what the
-/loop record keeps (float32 inputs, float64 u_p and thrust)."""
+and /telemetry/NAME message of a real file from the schema text in the file (a full message
+definition: /loop carries its VO samples as ``companion/VoSample[] vo``, each with its
+``companion/VoClock[] clock``, wire version 3), to the values our own reader gives; and replay's
+premise holds: the control step computes with exactly what the /loop record keeps (float32)."""
 
 from __future__ import annotations
 
@@ -34,9 +35,9 @@ def _vo(seq: int) -> dict:
     return {"seq": seq, "capture_time_us": 1_000_000 + seq, "stamp_us": 77, "frame": "vio", "pose_var_m2": None,
             "source": "udp", "reset_counter": 1, "quality": 90, "p_enu_m": V, "q_enu_flu": np.array([1.0, 0, 0, 0]),
             "v_enu_m_s": V, "omega_flu_rad_s": np.zeros(3), "accepted": True, "reason": "ok",
-            "clock": {"clock": "mapped", "method": "one_way", "converged": True, "offset_s": 1234.5, "drift_ppm": None,
-                      "latency_ms": 3.0, "reacquisitions": 0, "timesync_samples": 0, "timesync_resets": 0,
-                      "timesync_rtt_ms": None}}
+            "clock": {"clock": "mapped", "method": "one_way", "converged": True, "offset_s": 1234.5 + (seq >= 2) * 0.25,
+                      "drift_ppm": None, "latency_ms": 3.0 + seq, "reacquisitions": 0, "timesync_samples": 0,
+                      "timesync_resets": 0, "timesync_rtt_ms": None}}
 
 
 def _telemetry() -> list[dict]:
@@ -54,11 +55,11 @@ def _telemetry() -> list[dict]:
 
 
 def test_an_independent_ros1_decoder_reads_every_binary_channel(tmp_path):
-    with Recorder(tmp_path, flush_interval_s=0.01) as rec:
-        for i in range(4):
-            rec.offer("/loop", _record(i, control=i != 1), 100 + i)
-            rec.offer("/vo", _vo(i), 100 + i)
-        rec.offer("/vo", {"accepted": False, "reason": "non-finite", "source": "udp"}, 200)
+    with Recorder(tmp_path, flush_interval_s=1.0) as rec:
+        for i in range(4):  # as the daemon: the camera's sample, then the loop record that carries it
+            rec.offer("/vo", _vo(i), 2_000_000_000 + 10_000_000 * i - 3_000_000)
+            rec.offer("/loop", _record(i, control=i != 1), 2_000_000_000 + 10_000_000 * i)
+        rec.offer("/vo", {"accepted": False, "reason": "non-finite", "source": "udp"}, 2_100_000_000)  # no loop after
         for d in _telemetry():
             rec.offer("/telemetry", d, 300)
         rec.event("mode", "json stays json")
@@ -80,29 +81,40 @@ def test_an_independent_ros1_decoder_reads_every_binary_channel(tmp_path):
     loops = theirs["/loop"]
     assert [m.seq for m in loops] == [0, 1, 2, 3] and [m.has_control for m in loops] == [True, False, True, True]
     assert loops[0].mode == "engaged" and loops[0].vehicle_mode == "OFFBOARD" and loops[2].vo_hold
-    assert list(loops[0].u_p) == (V * 1.0001).tolist() and loops[0].thrust_norm == 0.45  # float64: exact
+    assert list(loops[0].u_p) == np.float32(V * 1.0001).tolist() and loops[0].thrust_norm == np.float32(0.45)
     assert list(loops[0].q_d_ned_frd) == np.float32([0.9, 0.1, 0.0, 0.42]).tolist()  # float32
     assert math.isnan(loops[0].vo_age_s) and math.isnan(loops[1].thrust_norm) and loops[0].tilt_clamped
     for (_, mine), other, t_log in zip(ours.messages["/loop"], loops, log_times["/loop"]):
         for k in ("seq", "period_s", "sent", "overruns", "record_drops", "mode"):
             assert mine[k] == getattr(other, k), k
         # wire version 2: the times relative to the log time, e_p derived (record_wire's docstring)
-        assert mine["t_mono_ns"] == t_log + other.t_mono_after_log_ns == 10 * other.seq
+        assert mine["t_mono_ns"] == t_log + other.t_mono_after_log_ns and other.t_mono_after_log_ns == 10 * other.seq - t_log
         assert mine["deadline_ns"] == mine["t_mono_ns"] - other.late_ns == 9 * other.seq
         if other.has_control:
             assert mine["e_p_enu_m"] == [p - r for p, r in zip(other.p_enu_m, other.ref_p_enu_m)]
     assert not hasattr(loops[0], "e_p_enu_m") and not hasattr(loops[0], "t_mono_ns")
     (_, r0), (_, r1), _, _ = loop_records(ours)
-    assert r0.control is not None and r1.control is None and r0.control.thrust_norm == 0.45
+    assert r0.control is not None and r1.control is None and r0.control.thrust_norm == float(np.float32(0.45))
 
-    vo = theirs["/vo"]
-    assert [m.seq for m in vo[:4]] == [0, 1, 2, 3] and vo[0].clock_offset_s == 1234.5 and vo[0].clock_method == "one_way"
-    assert not vo[4].has_pose and vo[4].reason == "non-finite"
-    assert ours.messages["/vo"][4][1] == {"accepted": False, "reason": "non-finite", "source": "udp"}
-    assert ours.messages["/vo"][0][1]["clock"]["offset_s"] == 1234.5 and ours.messages["/vo"][0][1]["pose_var_m2"] is None
-    for (_, mine), other, t_log in zip(ours.messages["/vo"][:4], vo, log_times["/vo"]):
-        assert mine["capture_time_us"] == t_log // 1000 - other.capture_before_log_us == 1_000_000 + other.seq
+    # each loop record carries the camera sample received before it: Foxglove plots /loop.vo[0].p_enu_m[0]
+    assert [[v.seq for v in m.vo] for m in loops] == [[0], [1], [2], [3]]
+    embedded = [(t + m.vo[0].recv_after_log_ns, m.vo[0]) for t, m in zip(log_times["/loop"], loops)]
+    assert [t for t, _ in embedded] == [2_000_000_000 + 10_000_000 * i - 3_000_000 for i in range(4)]
+    assert [t for t, _ in ours.messages["/vo"][:4]] == [t for t, _ in embedded]  # the /vo log time it had
+    assert embedded[0][1].p_enu_m[0] == np.float32(V[0]) and embedded[0][1].frame == "vio"
+    # the clock mapping only when it changed (and in full where a file or chunk begins)
+    clocks = [v.clock for _, v in embedded]
+    assert len(clocks[0]) == 1 and clocks[0][0].offset_s == 1234.5 and clocks[0][0].method == "one_way"
+    assert len(clocks[2]) == 1 and clocks[2][0].offset_s == 1234.75 and all(len(c) <= 1 for c in clocks)
+    for (_, mine), (t_recv, other), i in zip(ours.messages["/vo"][:4], embedded, range(4)):
+        assert mine["capture_time_us"] == t_recv // 1000 - other.capture_before_recv_us == 1_000_000 + other.seq
         assert mine["stamp_us"] == mine["capture_time_us"] - other.stamp_offset_us == 77 and other.stamp_kept
+        assert mine["clock"] == dict(_vo(i)["clock"], latency_ms=float(np.float32(3.0 + i)))  # filled in
+        assert other.clock_latency_ms == 3.0 + i  # the running mean stays on every sample
+    vo = theirs["/vo"]  # a sample no loop record came after: a /vo message of its own, the same type
+    assert len(vo) == 1 and not vo[0].has_pose and vo[0].reason == "non-finite" and log_times["/vo"] == [2_100_000_000]
+    assert ours.messages["/vo"][4] == (2_100_000_000, {"accepted": False, "reason": "non-finite", "source": "udp"})
+    assert len(ours.messages["/vo"]) == 5 and ours.messages["/vo"][0][1]["pose_var_m2"] is None
 
     att, hb, text = theirs["/telemetry/ATTITUDE_QUATERNION"][0], theirs["/telemetry/HEARTBEAT"][0], \
         theirs["/telemetry/STATUSTEXT"][0]

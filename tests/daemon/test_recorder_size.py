@@ -1,11 +1,13 @@
-"""Bytes per loop of the recorder's binary channels (wire version 2, companion.daemon.record_wire) on
-a realistic synthetic flight, and files of wire version 1 (main before issue 14's log-size work)
-still read as they were written.
+"""Bytes per loop of the recorder's binary channels (wire version 3, companion.daemon.record_wire:
+the VO samples inside /loop) on a realistic synthetic flight, every VO sample offered to the
+recorder in its file, and files of wire versions 1 and 2 (main before issue 14's log-size work
+and before version 3) still read as they were written.
 
 The size is deterministic (fixed data, fixed chunking): the file is written with the recorder's
-own encoding (`encode_message`), chunk size, zstd level and flush interval, the flushes placed by
-log time instead of the wall clock (the recorder's are by the wall clock, which would make the
-count depend on the machine's load)."""
+own encoding (`encode_message`, `VoBundler`: which record carries which sample, the clock state
+reset at each flush), chunk size, zstd level and flush interval, the flushes placed by log time
+instead of the wall clock (the recorder's are by the wall clock, which would make the count
+depend on the machine's load)."""
 
 from __future__ import annotations
 
@@ -21,12 +23,13 @@ from companion.daemon.mcap_bytes import ZSTD_LEVEL, writer_zstd
 from companion.daemon.mcap_size import size_report
 from companion.daemon.recorder import Recorder, loop_records, read_mcap
 from companion.daemon.recorder_topics import CHANNELS, encode_message
+from companion.daemon.recorder_vo import HOLD_NS, MAX_HELD, VoBundler
 from companion.daemon.records import LoopControl, LoopRecord
 from companion.daemon.ros1_codec import Layout
 
-#: asserted below (measured 390.4 on this flight; 441.9 written as main wrote it before, wire version 1,
-#: zstd level 3, 0.25 s flushes); the demo's own file (bash scripts/demo.sh): README "Recording"
-SYNTHETIC_BOUND_B_PER_LOOP = 400
+#: asserted below (measured 326.8 on this flight; 390.4 with wire version 2, 441.9 written as
+#: main wrote it before, wire version 1, zstd level 3, 0.25 s flushes); the demo's file: README "Recording"
+SYNTHETIC_BOUND_B_PER_LOOP = 340
 
 
 def _flight(n_loops: int, seed: int = 7):
@@ -94,14 +97,31 @@ def _write_as_the_recorder(items, flush_every_s: float) -> bytes:
         for topic, (name, enc, data, msg_enc) in CHANNELS.items():
             ids[topic] = w.register_channel(topic, msg_enc, w.register_schema(name, enc, data))
         seqs: dict[str, int] = {}
-        last_flush = items[0][1]
-        for topic, t, obj in items:
-            e = encode_message(topic, obj, t)
+        bundler = VoBundler()
+
+        def add(topic, t, obj, vo=()):
+            e = encode_message(topic, obj, t, vo, bundler.state)
             n = seqs[e.channel_topic] = seqs.get(e.channel_topic, -1) + 1
             w.add_message(ids[e.channel_topic], log_time=t, publish_time=t, data=e.data, sequence=n)
+
+        last_flush = items[0][1]
+        for topic, t, obj in items:
+            if topic == "/vo":
+                for s in bundler.hold(t, obj):
+                    add("/vo", *s)
+            elif topic == "/loop":
+                alone, vo = bundler.take_for(t)
+                for s in alone:
+                    add("/vo", *s)
+                add(topic, t, obj, vo)
+            else:
+                add(topic, t, obj)
             if t - last_flush >= flush_every_s * 1e9:
                 w.flush()
+                bundler.state.reset()
                 last_flush = t
+        for s in bundler.take_all():
+            add("/vo", *s)
         w.finish()
     finally:
         zstd.set_level(None)
@@ -120,17 +140,18 @@ def test_bytes_per_loop_of_a_realistic_flight_stay_under_the_bound(tmp_path):
     per_loop = len(blob) / n
     assert per_loop <= SYNTHETIC_BOUND_B_PER_LOOP, f"{per_loop:.1f} B per loop"
     report = size_report(str(path))  # the README's command (python -m companion.daemon.mcap_size)
-    assert report["bytes_per_loop"] == per_loop and report["channels"]["/vo"][0] == 2 * n
+    assert report["bytes_per_loop"] == per_loop and "/vo" not in report["channels"]  # all inside /loop
     # the same file read back is what was offered: nothing the wire leaves out is lost
     recs = [o for tp, _, o in items if tp == "/loop"]
     for (t, r), o in zip(loop_records(c), recs):
         assert t == o.t_mono_ns and r.t_mono_ns == o.t_mono_ns and r.deadline_ns == o.deadline_ns
         np.testing.assert_array_equal(r.control.e_p_enu_m, o.control.e_p_enu_m)  # p - ref of float32 values
-        np.testing.assert_array_equal(r.control.u_p, o.control.u_p)
+        np.testing.assert_array_equal(r.control.u_p, np.float32(o.control.u_p))  # float32 (version 3)
     vos = [o for tp, _, o in items if tp == "/vo"]
+    assert [t for t, _ in c.messages["/vo"]] == [t for tp, t, _ in items if tp == "/vo"]  # their receive times
     for (_, m), o in zip(c.messages["/vo"], vos):
         assert (m["seq"], m["capture_time_us"], m["stamp_us"]) == (o["seq"], o["capture_time_us"], o["stamp_us"])
-        assert m["clock"]["latency_ms"] == float(np.float32(o["clock"]["latency_ms"]))
+        assert m["clock"] == dict(o["clock"], latency_ms=float(np.float32(o["clock"]["latency_ms"])))
 
 
 # --------------------------------------------------------------------- wire version 1

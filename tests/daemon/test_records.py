@@ -53,9 +53,9 @@ def test_mcap_round_trip(tmp_path):
     assert raw[0]["mode"] == "engaged" and raw[0]["failsafe"] == "none" and raw[0]["vo_age_s"] is None
     (_, a), (_, b) = loop_records(c)
     assert a.control is not None and b.control is None
-    np.testing.assert_array_equal(a.control.u_p, V)
+    np.testing.assert_array_equal(a.control.u_p, np.float32(V))  # float32 on the wire (version 3)
     assert a.seq == 7 and a.mode == "engaged" and math.isnan(a.vo_age_s)
-    assert a.control.thrust_norm == 0.45 and a.period_s == float(np.float32(0.01))  # float64 / float32 wire
+    assert a.control.thrust_norm == float(np.float32(0.45)) and a.period_s == float(np.float32(0.01))
 
 
 def test_records_from_before_the_type_read_the_same():

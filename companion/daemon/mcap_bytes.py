@@ -30,6 +30,19 @@ def metadata_crc(name: str, entries: dict[str, str]) -> str:
     return f"{zlib.crc32(body.encode()):08x}"
 
 
+def wire_version(schema_text: bytes) -> int:
+    """The ``uint8 WIRE_VERSION=N`` constant of a schema (record_wire; 1: none, as before version 2)."""
+    for line in schema_text.split(b"\n"):
+        if line.startswith(b"uint8 WIRE_VERSION="):
+            try:
+                return int(line.partition(b"=")[2])
+            except ValueError:
+                return 1
+        if line.startswith(b"====="):
+            break
+    return 1
+
+
 class BadRecord(Exception):
     """A record that does not parse (message: what is wrong)."""
 

@@ -16,7 +16,8 @@ reported (file, byte offset, what, what was skipped), files cut short by a crash
 - messages are decoded by their channel's message encoding: ``json``, or ``ros1`` with the
   ``ros1msg`` schema the file itself holds (companion.daemon.ros1_codec; our schemas come back as
   the same JSON-shaped dicts as before, companion.daemon.record_wire), so old JSON logs and new
-  binary ones read alike; the per-type ``/telemetry/NAME`` channels are read into ``/telemetry``;
+  binary ones read alike; the per-type ``/telemetry/NAME`` channels are read into ``/telemetry``,
+  the VO samples a /loop record carries (wire version 3) into ``/vo`` with their receive times;
 - per channel, message ``sequence`` numbers must not jump forward (the recorder numbers each topic
   contiguously), and in a closed file the summary's message count must match what was read.
 
@@ -41,7 +42,8 @@ from typing import Any, Iterable
 from companion.daemon.mcap_bytes import (KNOWN_OUTSIDE, MAGIC, MAX_CHUNK_BYTES, MAX_INFLATE_RATIO,  # noqa: F401
                                          METADATA_CRC_KEY, OP_CHANNEL, OP_CHUNK, OP_CHUNK_INDEX, OP_DATA_END,
                                          OP_FOOTER, OP_HEADER, OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA,
-                                         OP_STATISTICS, BadRecord, crc_of, Cursor, implied_length, inflate, metadata_crc)
+                                         OP_STATISTICS, BadRecord, crc_of, Cursor, implied_length, inflate, metadata_crc,
+                                         wire_version as _wire_version)
 
 from companion.daemon.record_wire import (VoReadState, WithSamples, decode_json as _json,  # noqa: E402
                                          decoder_for as _decoder, out_topic as _out_topic)
@@ -167,19 +169,6 @@ class _State:
             self.messages.setdefault("/vo", []).extend(value.samples)
             return
         self.messages.setdefault(topic, []).append((log_time, value))
-
-
-def _wire_version(schema_text: bytes) -> int:
-    """The ``uint8 WIRE_VERSION=N`` constant of a schema (record_wire; 1: none, as before version 2)."""
-    for line in schema_text.split(b"\n"):
-        if line.startswith(b"uint8 WIRE_VERSION="):
-            try:
-                return int(line.partition(b"=")[2])
-            except ValueError:
-                return 1
-        if line.startswith(b"====="):
-            break
-    return 1
 
 
 def _parse_chunk(st: _State, body, offset: int) -> list[tuple[int, Cursor]]:

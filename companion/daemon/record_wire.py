@@ -1,15 +1,17 @@
-"""The recorder's binary messages: ``ros1`` layouts of /loop, /vo and the MAVLink telemetry,
-generated from the record types (companion.daemon.records, pymavlink's message definitions), and
-their way back to the JSON-shaped dicts every reader has always seen.
+"""The recorder's binary messages: ``ros1`` layouts of /loop (with its VO samples,
+companion.daemon.record_vo) and the MAVLink telemetry, generated from the record types
+(companion.daemon.records, pymavlink's message definitions), and their way back to the
+JSON-shaped dicts every reader has always seen.
 
 Wire types: ``int`` fields int64, ``bool`` bool, ``str`` string, ``float``/``Vec3``/``Quat``
 float32 unless the field's metadata says ``wire="float64"``. float32 loses nothing that matters
-here: the control step rounds its inputs (estimate, reference) and its command (q_d, thrust: what
-MAVLink carries) to float32 itself (companion.daemon.loop.control_step), so the logged values
-are exactly the ones it computed with and `companion replay` reproduces the log bit for bit;
-``u_p`` and ``thrust_norm``, the outputs replay compares that nothing rounds, stay float64. A loop without a
-control part has ``has_control`` false and NaN control fields; the dicts read back are the JSON
-ones (control fields only when computed, ``vo_hold`` only while true, non-finite as ``None``).
+here: the control step rounds its inputs (estimate, reference) and its command (q_d) to float32
+itself (companion.daemon.loop.control_step), so the logged values are exactly the ones it computed
+with; ``u_p`` and ``thrust_norm`` (float64 in versions 1 and 2) are float32 since version 3 (the
+thrust reaches PX4 as a float32 anyway) and `companion replay` compares them after the same
+rounding: bit for bit at the recorded precision. A loop without a control part has
+``has_control`` false and NaN control fields; the dicts read back are the JSON ones (control
+fields only when computed, ``vo_hold`` only while true, non-finite as ``None``).
 
 Wire version 2 (issue 14, bytes per loop): what a reader can derive is not written, and the fields
 are ordered flags and constants first, noisy floats last (zstd matches the unchanged run against
@@ -18,9 +20,16 @@ the previous message). /loop: ``t_mono_ns`` is the message's log time plus ``t_m
 ``p_enu_m - ref_p_enu_m`` (float64 of the two float32 values: exactly the error the control step
 computed with, companion.daemon.loop.control_step). /vo: ``capture_time_us`` is the log time (us)
 minus ``capture_before_log_us``, ``stamp_us`` is ``capture_time_us - stamp_offset_us`` (the clock's
-mapping offset: constant while it holds) or -1 when ``stamp_kept`` is false. The readers (`loop_dict`,
-`vo_dict`, given the log time) give back the same dicts as for version 1 (a ``uint8 WIRE_VERSION``
-constant in the schema text names the version; version-1 files are read by their own schema).
+mapping offset: constant while it holds) or -1 when ``stamp_kept`` is false.
+
+Wire version 3 (issue 14): one message per control loop. /loop ends with ``companion/VoSample[]
+vo``, the VO samples received since the previous /loop record (companion.daemon.recorder_vo), each
+with its receive time relative to the record's log time and the clock mapping's slow state only when
+it changed (companion.daemon.record_vo); `loop_dict` returns them beside the /loop object
+(`WithSamples`) and the reader files them under /vo with their receive times as log times, so
+``messages["/vo"]`` is what it was. The readers give back the same dicts as for versions 1 and 2
+(a ``uint8 WIRE_VERSION`` constant in the schema text names the version; older files are read by
+their own schema).
 """
 
 from __future__ import annotations

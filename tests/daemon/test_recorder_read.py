@@ -228,3 +228,47 @@ def test_not_mcap_is_a_clear_error(tmp_path):
     path.write_bytes(b"hello world, not an mcap file")
     with pytest.raises(McapReadError, match="x.mcap: not an MCAP file"):
         read_mcap(path)
+
+
+def test_after_a_damaged_chunk_the_vo_clock_is_unknown_never_wrong(tmp_path):
+    """Wire version 3 writes a VO sample's clock mapping only when it changed (in full after each
+    flush, not at a chunk cut by size): after a damaged chunk, the samples before the next clock
+    written have none rather than one from before the damage."""
+    d = tmp_path / "vo"
+    offered = []
+    with Recorder(d, chunk_bytes=2048, flush_interval_s=1.0, clock_ns=lambda: 0) as rec:
+        for i in range(400):
+            t = 10**9 + i * 10_000_000
+            clock = {"clock": "sender", "method": "one-way", "converged": True, "offset_s": 100.0 + (i // 40) * 0.5,
+                     "drift_ppm": None, "latency_ms": 0.8, "reacquisitions": 0, "timesync_samples": 0,
+                     "timesync_resets": 0, "timesync_rtt_ms": None}
+            s = {"seq": i, "capture_time_us": t // 1000 - 900, "stamp_us": -1, "frame": "vio", "source": "udp",
+                 "reset_counter": 0, "quality": 100, "p_enu_m": [0.0, 0.0, 1.0], "q_enu_flu": [1.0, 0.0, 0.0, 0.0],
+                 "accepted": True, "reason": "ok", "clock": clock}
+            offered.append(s)
+            rec.offer("/vo", s, t - 3_000_000)
+            rec.offer("/loop", {"seq": i, "t_mono_ns": t, "mode": "engaged"}, t)
+    (path,) = sorted(d.glob("*.mcap"))
+    blob = bytearray(path.read_bytes())
+    good = read_mcap(path, strict=True)
+    assert [m["clock"]["offset_s"] for _, m in good.messages["/vo"]] == [s["clock"]["offset_s"] for s in offered]
+    chunks, pos = [], 8
+    while blob[pos] != 0x0F:
+        length = struct.unpack_from("<Q", blob, pos + 1)[0]
+        if blob[pos] == 0x06:
+            chunks.append((pos, length))
+        pos += 9 + length
+    assert len(chunks) >= 6
+    off, length = chunks[2]
+    blob[off + 9 + length // 2] ^= 0x40
+    path.write_bytes(blob)
+    c = read_mcap(path)
+    assert any(p.kind == "damaged" and p.offset == off for p in c.problems)
+    by_seq = {s["seq"]: s for s in offered}
+    got = [m for _, m in c.messages["/vo"]]
+    assert 0 < len(got) < len(offered)
+    unknown = [m["seq"] for m in got if "clock" not in m]
+    assert unknown, "the samples right after the damaged chunk have no clock written"
+    for m in got:
+        if "clock" in m:
+            assert m["clock"]["offset_s"] == by_seq[m["seq"]]["clock"]["offset_s"]  # never a stale one

@@ -13,10 +13,12 @@ from mcap.reader import make_reader
 
 
 def size_report(path: str) -> dict:
-    """``{"file", "bytes", "loops", "bytes_per_loop", "channels": {topic: [messages, mean payload B]}}``."""
+    """``{"file", "bytes", "loops", "bytes_per_loop", "vo_samples", "channels": {topic: [messages, mean
+    payload B]}}`` (``vo_samples``: all, those inside /loop records included, wire version 3)."""
     from companion.daemon.recorder import read_mcap
 
-    loops = len(read_mcap(path).messages.get("/loop", []))
+    contents = read_mcap(path)
+    loops, vo = len(contents.messages.get("/loop", [])), len(contents.messages.get("/vo", []))
     n, raw = Counter(), Counter()
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages():
@@ -24,7 +26,7 @@ def size_report(path: str) -> dict:
             raw[channel.topic] += len(message.data)
     size = os.path.getsize(path)
     return {"file": str(path), "bytes": size, "loops": loops, "bytes_per_loop": size / loops if loops else None,
-            "channels": {t: [n[t], raw[t] / n[t]] for t in sorted(n)}}
+            "vo_samples": vo, "channels": {t: [n[t], raw[t] / n[t]] for t in sorted(n)}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
             continue
         per = "n/a" if r["bytes_per_loop"] is None else f"{r['bytes_per_loop']:.1f}"
         print(f"{path}: {r['bytes']} B / {r['loops']} /loop messages = {per} B per loop")
+        alone = r["channels"].get("/vo", [0])[0]
+        print(f"  VO samples {r['vo_samples']}: {r['vo_samples'] - alone} inside /loop records, {alone} as /vo messages")
         for topic, (count, mean) in r["channels"].items():
             print(f"  {topic:<36} {count:>7} messages  {mean:7.1f} B each before compression")
     return 0

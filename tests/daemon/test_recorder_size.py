@@ -140,7 +140,7 @@ def test_bytes_per_loop_of_a_realistic_flight_stay_under_the_bound(tmp_path):
     per_loop = len(blob) / n
     assert per_loop <= SYNTHETIC_BOUND_B_PER_LOOP, f"{per_loop:.1f} B per loop"
     report = size_report(str(path))  # the README's command (python -m companion.daemon.mcap_size)
-    assert report["bytes_per_loop"] == per_loop and "/vo" not in report["channels"]  # all inside /loop
+    assert report["bytes_per_loop"] == per_loop and "/vo" not in report["channels"] and report["vo_samples"] == 2 * n
     # the same file read back is what was offered: nothing the wire leaves out is lost
     recs = [o for tp, _, o in items if tp == "/loop"]
     for (t, r), o in zip(loop_records(c), recs):

@@ -107,11 +107,13 @@ def test_halved_lambda_changes_the_commands_as_eq_18_predicts(tmp_path):
     assert len(a) == len(b) == N and not any(k.saturated for k in a + b)
     # eq (18) u = -m_hat Lambda S - |W^T Phi| sig^chi(S) - eps_hat (+ m_hat a_ref - m_hat K_a a_f): the
     # inputs are the same (open loop), so S, a_f and the update laws (19) (no Lambda in them) are too,
-    # and halving Lambda adds exactly m_hat Lambda S / 2 to u_p (to float32: the records keep m_hat and
-    # S as float32, u_p as float64; companion.daemon.record_wire)
+    # and halving Lambda adds exactly m_hat Lambda S / 2 to u_p (to float32: the records keep m_hat,
+    # S and, since wire version 3, u_p as float32: one float32 rounding of each u_p; companion.daemon.record_wire)
     for ka, kb in zip(a, b):
         assert np.allclose(kb.S, ka.S, atol=1e-12) and np.allclose(kb.eps_hat, ka.eps_hat, atol=1e-12)
-        assert np.allclose(kb.u_p - ka.u_p, ka.m_hat * lam / 2 * ka.S, rtol=1e-6, atol=1e-12)
+        ulps = np.spacing(np.abs(np.float32(ka.u_p))).astype(float) + np.spacing(np.abs(np.float32(kb.u_p))).astype(float)
+        predicted = ka.m_hat * lam / 2 * ka.S
+        assert np.all(np.abs(kb.u_p - ka.u_p - predicted) <= 1e-6 * np.abs(predicted) + ulps + 1e-12)
     out = subprocess.run([PYTHON, "-m", "companion", "analyze", str(orig), str(new), "--compare", "--json"],
                          capture_output=True, text=True, cwd=REPO, timeout=120)
     assert out.returncode == 0, out.stderr

@@ -303,7 +303,7 @@ class Recorder(FileEvents):
             if self._writer is None and now >= next_retry:
                 next_retry = now + self.retry_s
                 self._resume(now)
-            if item == _ALL_HELD:
+            if item is _ALL_HELD:
                 self._alone(self._vo.take_all())
             elif item:
                 topic, t_ns, obj = item
@@ -315,6 +315,7 @@ class Recorder(FileEvents):
                     if not self._emit(topic, t_ns, obj, vo) and vo:
                         self._alone(vo)  # the record did not encode: its samples still go in
                 else:
+                    self._alone(self._vo.due(t_ns))  # no record for a while (telemetry still comes)
                     if topic == "/controller/snapshot" and self._rotate_pending and self._writer is not None:
                         self._rotate()  # a new file begins with its snapshot: it replays alone
                     self._emit(topic, t_ns, obj)
@@ -350,10 +351,11 @@ class Recorder(FileEvents):
     def _emit(self, topic: str, t_ns: int, obj: Any, vo=()) -> bool:
         """Encode and write one message (``vo``: the samples a /loop record carries); without a file
         its records are counted lost (the sinks still get it). False: it did not encode (counted)."""
-        records = 1 + len(vo)
+        records, clock = 1 + len(vo), self._vo.state.clock
         try:
             e = encode_message(topic, obj, t_ns, vo=vo, vo_state=self._vo.state)
         except Exception as exc:  # noqa: BLE001 - a record that does not encode: lost, counted, not the file
+            self._vo.state.clock = clock  # a VO clock it would have carried was not written
             self.stats.lost += 1
             self._note_error(exc)
             return False

@@ -195,10 +195,12 @@ def test_every_vo_sample_offered_is_in_the_file(tmp_path):
     vo(MAX_HELD + 5, dt=10_000)  # a burst
     vo(1)
     loop(20, 3 * 10**9)  # 3 s after the sample: beyond the int32 of ns
-    vo(2)
-    items.append(("/loop", t + 1, {"seq": "not a number"}))  # does not encode: its samples still go in
+    vo(2, offset_s=100.625)  # a new clock mapping: these samples write it
+    items.append(("/loop", t + 1, {"seq": 99, "t_mono_ns": t + 1, "overruns": 2**70}))  # does not encode (int64):
+    # its samples still go in, each with the clock the failed record would have carried
+    items.append(("/loop", t + 2, {"seq": "not a number"}))  # nor does this one
     vo(1, offset_s=100.75)
-    items.append(("/vo", t + 2, {"accepted": False, "reason": "non-finite", "source": "udp"}))
+    items.append(("/vo", t + 3, {"accepted": False, "reason": "non-finite", "source": "udp"}))
     loop(21)
     vo(4)  # held at close
     with Recorder(tmp_path, flush_interval_s=1.0, clock_ns=lambda: 0) as rec:
@@ -217,6 +219,6 @@ def test_every_vo_sample_offered_is_in_the_file(tmp_path):
             (o["seq"], o["capture_time_us"], o["stamp_us"], o["p_enu_m"])
         assert m["clock"] == dict(o["clock"], latency_ms=float(np.float32(0.8)))
     assert [m["seq"] for _, m in c.messages["/loop"]] == list(range(22))
-    assert rec.stats.written == len(items) - 1 and rec.stats.lost == 1  # the record that did not encode
+    assert rec.stats.written == len(items) - 2 and rec.stats.lost == 2  # the records that did not encode
     alone = size_report(path)["channels"]["/vo"][0]
     assert 0 < alone < len(offered) - 40  # the loop's 40 samples rode inside its records

@@ -194,7 +194,9 @@ def test_a_client_receives_the_bytes_the_file_has(tmp_path):
     t.start()
     try:
         assert subscribed.wait(30) and view.wait_subscribed("/events", 1, 30) and view.wait_subscribed("/loop", 1, 30)
-        for i in range(200):
+        for i in range(200):  # a camera sample before each record: it rides inside it (wire version 3)
+            rec.offer("/vo", {"seq": i, "capture_time_us": 0, "accepted": True, "reason": "ok", "source": "udp"},
+                      log_time_ns=999 + i)
             rec.offer("/loop", _loop_record(i), log_time_ns=1_000 + i)
         rec.event("done")  # after every /loop record on the one writer thread
         t.join(60)
@@ -204,7 +206,9 @@ def test_a_client_receives_the_bytes_the_file_has(tmp_path):
         view.close()
     on_file = [bytes(m.data) for m in _raw_messages(rec.current_path, "/loop")]
     assert len(on_file) == 200 and got["/loop"] == on_file, "the live view sends the file's bytes, all of them"
-    assert [m["seq"] for _, m in read_mcap(rec.current_path).messages["/loop"]] == list(range(200))
+    c = read_mcap(rec.current_path)
+    assert [m["seq"] for _, m in c.messages["/loop"]] == list(range(200))
+    assert [(t, m["seq"]) for t, m in c.messages["/vo"]] == [(999 + i, i) for i in range(200)]
     assert threads == {"mcap-recorder"}, "published from the recorder's writer thread only, never the producer's"
 
 

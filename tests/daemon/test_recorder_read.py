@@ -272,3 +272,25 @@ def test_after_a_damaged_chunk_the_vo_clock_is_unknown_never_wrong(tmp_path):
     for m in got:
         if "clock" in m:
             assert m["clock"]["offset_s"] == by_seq[m["seq"]]["clock"]["offset_s"]  # never a stale one
+
+
+def test_nested_schemas_and_arrays_from_a_file_are_not_trusted():
+    """The ros1 codec (wire version 3's nested ``companion/VoSample[] vo``) on schemas and data it
+    cannot trust: a type that contains itself, an undefined type, an element count beyond the bytes
+    there are, a cut element: each a clear error, never a hang or a huge allocation."""
+    from companion.daemon.ros1_codec import SEPARATOR, Layout, SchemaError, decoder_from_schema
+
+    inner = Layout("pkg/In", [("int32", 0, "a")], ("s",))
+    outer = Layout("pkg/Out", [("uint8", 0, "k")], (), arrays=[(inner, "items")])
+    dec = decoder_from_schema(outer.schema_text, outer.name)
+    one = inner.encode([7], ["x"])
+    assert dec(outer.encode([1], (), [[one, one]])) == {"k": 1, "items": [{"a": 7, "s": "x"}] * 2}
+    with pytest.raises(SchemaError, match="contains itself"):
+        decoder_from_schema(f"pkg/A[] a\n{SEPARATOR}\nMSG: pkg/A\nA[] again\n", "pkg/Top")
+    with pytest.raises(SchemaError, match="neither a ROS1 primitive nor defined"):
+        decoder_from_schema("pkg/Missing[] m\n", "pkg/Top")
+    for bad in (b"\x01" + (2**31).to_bytes(4, "little") + one,  # a count far beyond the data
+                outer.encode([1], (), [[one, one]])[:-1],  # the last element cut
+                outer.encode([1], (), [[one]]) + b"\x00"):  # a byte after the last field
+        with pytest.raises(ValueError):
+            dec(bad)

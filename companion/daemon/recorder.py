@@ -302,7 +302,7 @@ class Recorder(FileEvents):
         try:
             if self._writer is None and now >= next_retry:
                 next_retry = now + self.retry_s
-                self._resume(now)
+                self._retry(now)  # a failed retry is counted there: this turn's item is still handled
             if item is _ALL_HELD:
                 self._alone(self._vo.take_all())
             elif item:

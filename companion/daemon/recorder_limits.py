@@ -160,6 +160,13 @@ class FileEvents:
     """The recorder's own events about its files (a mixin of companion.daemon.recorder.Recorder,
     whose state it uses): recording resumed, old logs deleted, rejections suppressed."""
 
+    def _retry(self, now: float) -> None:
+        """Try a new file (`_resume`); a failure is one more error (`_fail`), nothing else."""
+        try:
+            self._resume(now)
+        except Exception as exc:  # noqa: BLE001 - as any failed open
+            self._fail(exc)
+
     def _resume(self, now: float) -> None:
         """No file is open: try a new one; the first record says how long and how much was lost."""
         self._open_next()

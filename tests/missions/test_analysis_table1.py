@@ -66,14 +66,16 @@ def test_table1_metrics_are_the_hand_computed_values(tmp_path):
     m = analysis.metrics(analysis.load_run(_write(tmp_path)))
     flown = range(10, N)
     # thrust alternates 0.42 (even i) / 0.40 (odd): 145 + 145 loops -> 0.41; |roll_d| 0.1, |pitch_d| 0.05
-    assert math.isclose(m["t_avg"], 0.41, rel_tol=1e-12) and m["t_avg_newton"] is None
+    t_avg = (float(np.float32(0.42)) + float(np.float32(0.40))) / 2  # thrust_norm is float32 since wire version 3
+    assert math.isclose(m["t_avg"], t_avg, rel_tol=1e-12) and m["t_avg_newton"] is None
     assert "newtons not derivable" in m["t_avg_unit"]
     assert math.isclose(m["mean_abs_roll_d_rad"], 0.1, rel_tol=F32) and math.isclose(m["mean_abs_pitch_d_rad"], 0.05, rel_tol=F32)
     mse = sum((_px(i) - (0.0 if i < JUMP else 0.5)) ** 2 + 0.01 for i in flown) / len(flown)
     assert math.isclose(m["mse_m2"], mse, rel_tol=F32) and math.isclose(m["rmse_m"], math.sqrt(mse), rel_tol=F32)
     # every step of 10 ms (the 5 late loops shift by 8 ms: 10 pairs at 18 / 2 ms, sum still 289 * 10 ms)
     c = m["chatter"]
-    assert math.isclose(c["thrust_norm_per_s"], 0.02 * 289 / 2.89, rel_tol=1e-9)
+    step = float(np.float32(0.42)) - float(np.float32(0.40))  # float32 values (wire version 3)
+    assert math.isclose(c["thrust_norm_per_s"], step * 289 / 2.89, rel_tol=1e-9)
     assert math.isclose(c["roll_d_rad_per_s"], 0.2 * 289 / 2.89, rel_tol=F32) and c["pitch_d_rad_per_s"] == 0.0
     # 295 loops 2 ms late and 5 loops 10 ms: p50 2, p99 (rank 296.01 of 0..299) 10; compute 250 / 900 us
     assert m["jitter_ms"] == pytest.approx({"p50": 2.0, "p99": 10.0}, abs=1e-6)
@@ -116,7 +118,8 @@ def test_a_file_cut_mid_chunk_is_read_up_to_the_cut_and_says_what_it_skipped(tmp
     # the metrics are those of the loops that were read (the flight's first n loops, computed by hand)
     flown = range(10, n)
     assert math.isclose(m["mse_m2"], sum((_px(i) - (0.0 if i < JUMP else 0.5)) ** 2 + 0.01 for i in flown) / len(flown), rel_tol=F32)
-    assert math.isclose(m["t_avg"], np.mean([0.40 if i % 2 else 0.42 for i in flown]), rel_tol=1e-12)
+    assert math.isclose(m["t_avg"], np.mean([float(np.float32(0.40 if i % 2 else 0.42)) for i in flown]),
+                        rel_tol=1e-12)
     out = subprocess.run([PYTHON, "-m", "companion", "analyze", *map(str, files)], capture_output=True, text=True,
                          cwd=REPO, timeout=120)
     assert out.returncode == 0, out.stderr

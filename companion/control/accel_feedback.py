@@ -44,7 +44,20 @@ class VelocityDerivative:
     def reset(self) -> None:
         """Forget the previous velocity: the next :meth:`update` returns zeros and starts anew."""
         self._v_prev: np.ndarray | None = None
-        self.a_enu_m_s2 = np.zeros(3)
+        self._a_f: tuple | None = (0.0, 0.0, 0.0)  # a_enu_m_s2 as floats (update_floats); None: read the array
+        self._a = None
+
+    @property
+    def a_enu_m_s2(self) -> np.ndarray:
+        """The last filtered acceleration (3,) (or (n, 3)), m/s^2 ENU; zeros after a restart."""
+        a = self._a
+        if a is None:  # update_floats keeps floats: the array is made when read
+            a = self._a = np.array(self._a_f)
+        return a
+
+    @a_enu_m_s2.setter
+    def a_enu_m_s2(self, a: np.ndarray) -> None:
+        self._a, self._a_f = a, None
 
     def update(self, v_enu_m_s: np.ndarray, dt_s: float, continuous: bool = True) -> np.ndarray:
         """The filtered acceleration after velocity ``v_enu_m_s`` (3,), ``dt_s`` after the previous
@@ -77,11 +90,11 @@ class VelocityDerivative:
             return 0.0, 0.0, 0.0
         prev, self._v_prev = self._v_prev, (vx, vy, vz)
         if prev is None:
-            self.a_enu_m_s2 = np.zeros(3)
+            self._a, self._a_f = None, (0.0, 0.0, 0.0)
             return 0.0, 0.0, 0.0
         px, py, pz = prev.tolist() if type(prev) is np.ndarray else prev
-        ax, ay, az = self.a_enu_m_s2.tolist()
+        ax, ay, az = self._a_f if self._a_f is not None else self._a.tolist()
         k = dt_s / (dt_s + self.tau_s)
         a = (ax + k * ((vx - px) / dt_s - ax), ay + k * ((vy - py) / dt_s - ay), az + k * ((vz - pz) / dt_s - az))
-        self.a_enu_m_s2 = np.array(a)  # a new array each step (callers may keep the previous one)
+        self._a, self._a_f = None, a  # (a_enu_m_s2: a new array when read; callers may keep the previous one)
         return a

@@ -98,6 +98,16 @@ class AttitudeTarget:
     position: NeuralFxSMCOutput
     accel_fb_enu_m_s2: np.ndarray | None = None
 
+    def __getattr__(self, name: str):
+        # `PositionCascade.step_flat` leaves q_enu_flu_d and u_p_limited (views of its one output
+        # array, which the daemon's loop does not read) to their first use: made then, once
+        i = _LAZY.get(name)
+        d = self.__dict__
+        if i is None or "_buf" not in d:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        v = d[name] = d["_buf"][i]
+        return v
+
     @property
     def euler_d_rad(self) -> np.ndarray:
         """``[roll_d, pitch_d, yaw_d]`` (rad)."""
@@ -108,6 +118,9 @@ class AttitudeTarget:
         """True when u_p, the thrust and the attitude are all finite. A non-finite target (NaN or
         inf in the state) must not be sent: the caller fails safe (the controller did not adapt)."""
         return bool(self.position.finite and math.isfinite(self.thrust) and all(map(math.isfinite, self.q_enu_flu_d.tolist())))
+
+
+_LAZY = {"u_p_limited": slice(3, 6), "q_enu_flu_d": slice(6, 10)}  # AttitudeTarget's views made on first use
 
 
 def thrust_to_attitude(u_p: np.ndarray, yaw_d_rad: float, thrust_min: float, thrust_max: float, tan_tilt_max: float,
@@ -189,6 +202,19 @@ def quat_zyx_components(roll_rad, pitch_rad, yaw_rad, ops=SCALAR):
     return tuple(ops.where(neg, -c, c) for c in q) if ops.any(neg) else q
 
 
+def quat_zyx_floats(roll_rad: float, pitch_rad: float, yaw_rad: float, _c=math.cos, _s=math.sin) -> tuple:
+    """:func:`quat_zyx_components` on floats (``SCALAR``) without the namespace: the same products
+    and sums in the same order (bit for bit, tests/control/test_float_path.py), ``(w, x, y, z)``."""
+    cr, sr = _c(0.5 * roll_rad), _s(0.5 * roll_rad)
+    cp, sp = _c(0.5 * pitch_rad), _s(0.5 * pitch_rad)
+    cy, sy = _c(0.5 * yaw_rad), _s(0.5 * yaw_rad)
+    crcp, srsp, srcp, crsp = cr * cp, sr * sp, sr * cp, cr * sp
+    w = crcp * cy + srsp * sy
+    if w < 0.0:
+        return -w, -(srcp * cy - crsp * sy), -(crsp * cy + srcp * sy), -(crcp * sy - srsp * cy)
+    return w, srcp * cy - crsp * sy, crsp * cy + srcp * sy, crcp * sy - srsp * cy
+
+
 def quat_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
     """``[w, x, y, z]`` of intrinsic Z-Y-X Euler angles, w >= 0 for |roll|, |pitch| < pi/2.
     Same result as companion.frames.quat_from_euler (tested), without its re-normalisation."""
@@ -241,41 +267,50 @@ class PositionCascade:
         ``[e, e_dot, p_d]`` (Sec IV). Adapts (unless ``adapt`` is False) with anti-windup.
         ``v_continuous`` False: ``v_enu_m_s`` does not continue the previous step's velocity (an
         estimator reset, a held VO velocity, a pause): the acceleration filter restarts."""
-        return self.step_floats(as_floats(p_enu_m), as_floats(v_enu_m_s), as_floats(ref.p_enu_m), as_floats(ref.v_enu_m_s),
-                                as_floats(ref.a_enu_m_s2), ref.yaw_enu_rad, dt_s, adapt, v_continuous)
+        return self.step_flat((*as_floats(p_enu_m), *as_floats(v_enu_m_s), *as_floats(ref.p_enu_m),
+                               *as_floats(ref.v_enu_m_s), *as_floats(ref.a_enu_m_s2), ref.yaw_enu_rad), dt_s, adapt,
+                              v_continuous)
 
     def step_floats(self, p_enu_m, v_enu_m_s, ref_p_enu_m, ref_v_enu_m_s, ref_a_enu_m_s2, yaw_enu_rad: float,
                     dt_s: float, adapt: bool = True, v_continuous: bool = True) -> AttitudeTarget:
         """:meth:`step` with the state and the reference as sequences of 3 Python floats (ENU: m,
-        m/s, m/s^2) and the heading (rad): the control loop's path (companion.daemon.loop), the
-        same arithmetic per axis."""
+        m/s, m/s^2) and the heading (rad) (:meth:`step_flat`)."""
+        return self.step_flat((*p_enu_m, *v_enu_m_s, *ref_p_enu_m, *ref_v_enu_m_s, *ref_a_enu_m_s2, yaw_enu_rad), dt_s,
+                              adapt, v_continuous)
+
+    def step_flat(self, x, dt_s: float, adapt: bool = True, v_continuous: bool = True) -> AttitudeTarget:
+        """:meth:`step` from 16 Python floats ``x`` = position (m), velocity (m/s), reference
+        position, velocity, acceleration (m/s^2), each x, y, z ENU, and the heading (rad): the
+        control loop's path (companion.daemon.loop), the same arithmetic per axis."""
+        px, py, pz, vx, vy, vz, rx, ry, rz, rvx, rvy, rvz, ax, ay, az, yaw = x
         sub = self.subsystem
-        (px, py, pz), (vx, vy, vz), (rx, ry, rz) = p_enu_m, v_enu_m_s, ref_p_enu_m
-        rvx, rvy, rvz = ref_v_enu_m_s
-        out = sub.evaluate_floats((px - rx, py - ry, pz - rz), (vx - rvx, vy - rvy, vz - rvz), ref_p_enu_m)
+        out = sub.evaluate9(px - rx, py - ry, pz - rz, vx - rvx, vy - rvy, vz - rvz, rx, ry, rz)
         m_hat = out.m_hat
-        ux, uy, uz = out.u.tolist()
+        ux, uy, uz = out._floats[0:3]  # out.u as floats
         if self._ff:  # deviation: feed-forward (docstring)
-            ax, ay, az = ref_a_enu_m_s2
             ux, uy, uz = ux + m_hat * ax, uy + m_hat * ay, uz + m_hat * az
-        a_f = None
         if self._ka is not None:  # deviation: acceleration feedback (docstring), before the limits
             fx, fy, fz = self.accel.update_floats((vx, vy, vz), dt_s, v_continuous)
             kx, ky, kz = self._ka_floats
             ux, uy, uz = ux - (m_hat * kx) * fx, uy - (m_hat * ky) * fy, uz - (m_hat * kz) * fz
-            a_f = self.accel.a_enu_m_s2  # (fx, fy, fz) as an array (the filter's own: replaced, never mutated)
         roll, pitch, thrust, (lx, ly, lz), thrust_cmd, tilt_cmd, t_sat, tilt_sat = thrust_to_attitude_floats(
-            ux, uy, uz, yaw_enu_rad, self._tmin, self._tmax, self._tan_tilt)
-        uu = np.array((ux, uy, uz, lx, ly, lz))  # u_p and u_p_limited: one allocation
+            ux, uy, uz, yaw, self._tmin, self._tmax, self._tan_tilt)
+        hover = -sub._eps_f[2]  # -eps_hat[2] of the state used (before the update)
         if adapt:
             sub.adapt(out, dt_s, _HOLD_ALL if t_sat else (_HOLD_XY if tilt_sat else None))
+        q = quat_zyx_floats(roll, pitch, yaw)
         tgt = _new(AttitudeTarget)  # AttitudeTarget(...) without the frozen per-field __setattr__ (~1.5 us)
-        tgt.__dict__.update(
-            q_enu_flu_d=quat_zyx(roll, pitch, yaw_enu_rad), roll_d_rad=roll, pitch_d_rad=pitch, yaw_d_rad=yaw_enu_rad,
-            thrust=thrust, thrust_unit=self.thrust_unit, u_p=uu[0:3], u_p_limited=uu[3:6],
-            thrust_cmd=thrust_cmd, tilt_cmd_rad=tilt_cmd, thrust_saturated=t_sat, tilt_saturated=tilt_sat,
-            saturated=t_sat or tilt_sat, hover_thrust=-out.eps_hat[2].item(), position=out, accel_fb_enu_m_s2=a_f,
-        )
+        if self._ka is None:
+            buf = np.array((ux, uy, uz, lx, ly, lz, *q))  # u_p, u_p_limited, q_d: one allocation (the last two: _LAZY)
+            a_f = None
+        else:
+            buf = np.array((ux, uy, uz, lx, ly, lz, *q, fx, fy, fz))  # ... and the acceleration fed back
+            a_f = buf[10:13]
+        tgt.__dict__.update({
+            "roll_d_rad": roll, "pitch_d_rad": pitch, "yaw_d_rad": yaw, "thrust": thrust, "thrust_unit": self.thrust_unit,
+            "u_p": buf[0:3], "thrust_cmd": thrust_cmd, "tilt_cmd_rad": tilt_cmd, "thrust_saturated": t_sat,
+            "tilt_saturated": tilt_sat, "saturated": t_sat or tilt_sat, "hover_thrust": hover, "position": out,
+            "accel_fb_enu_m_s2": a_f, "_buf": buf, "_q": q})  # _q: q_enu_flu_d as 4 floats (companion.daemon.loop)
         return tgt
 
     def snapshot(self) -> NeuralFxSMCState:

@@ -32,6 +32,12 @@ Deviations from the paper, each switchable by config and documented in docs/pape
   does not. W_hat and eps_hat stay in the output unit (eps_hat[z] is still minus the hover thrust).
 
 Integration of the update laws: explicit Euler with the caller's ``dt_s``.
+
+One vehicle (the control loop's path, `NeuralFxSMC.evaluate9` and `NeuralFxSMC.adapt`): the law per
+axis on Python floats (`axis_law`'s operations, bit for bit); W_hat lives in a (4, neurons) buffer
+``B = [W_hat^T; Phi]``, ``W_hat^T Phi`` and ``|W_hat|`` come from one product ``B B^T`` and the update
+of eq (19) is one product ``G B``: the same formulas, summed in another order, equal to rounding
+(tests/control/test_float_path.py). A batch: companion.control.neural_fxsmc_batch.
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.control.elementwise import SCALAR, as_floats
+from companion.control.elementwise import as_floats
 from companion.control.params import SubsystemParams
 from companion.control.rbfn import RBFN
 
@@ -74,6 +80,19 @@ class NeuralFxSMCOutput:
     finite: bool
     m_hat: float = 1.0
 
+    def __getattr__(self, name: str):
+        # `NeuralFxSMC.evaluate9` leaves u, k4 and xi (views of its one output array, which
+        # the daemon's loop does not read) to their first use: made then, once
+        i = _LAZY.get(name)
+        d = self.__dict__
+        if i is None or "_buf" not in d:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        v = d[name] = d["_buf"][i]
+        return v
+
+
+_LAZY = {"u": slice(0, 3), "xi": slice(9, 12), "k4": slice(12, 15)}  # NeuralFxSMCOutput's views made on first use
+
 
 @dataclass(frozen=True)
 class NeuralFxSMCState:
@@ -104,6 +123,9 @@ def new_output(u, S, chi, k4, eps_hat, w_norm, max_phi, phi, xi, finite, m_hat) 
 
 
 _new = object.__new__
+_dot = np.dot
+_max = np.maximum.reduce  # ndarray.max() without its Python wrapper (the same maximum)
+_isfinite = math.isfinite
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -162,8 +184,8 @@ class NeuralFxSMC:
         self._w_gain = 1.0 / v3(params.rho1)
         self._eps_gain = 1.0 / v3(params.rho2)
         self._w_leak = params.varsigma / v3(params.rho1)
-        self._dt_cached, self._gains = None, None
-        self._ones = np.ones(params.rbf.neurons)
+        self._dt_cached, self._gains = None, None  # (the batch's gain cache; the single one: _upd)
+        self._upd_dt, self._upd = None, {}
         self._axis = tuple(tuple(float(a[i]) for a in (v3(params.k1), v3(params.k2), v3(params.r1), v3(params.r2),
                            self._m, self._alpha, self._beta, self._neg_lam, self._r2k2, self._r2m1, self._xi_floor))
                            for i in range(3))  # per-axis constants of axis_law
@@ -191,11 +213,41 @@ class NeuralFxSMC:
 
         return NeuralFxSMCBatch(self, n)
 
+    # -- state: W_hat and eps_hat are replaced, never mutated in place (outputs may keep references) --
+    @property
+    def w_hat(self) -> np.ndarray:
+        """W_hat, (neurons, 3): a view of rows 0-2 of the buffer ``[W_hat^T; Phi]`` (:meth:`evaluate9`)."""
+        w = self._w_hat
+        if w is None:  # (made on first use after each update: the loop does not read it)
+            w = self._w_hat = self._b[:3].T
+        return w
+
+    @w_hat.setter
+    def w_hat(self, w_hat: np.ndarray) -> None:  # from outside (and the batch's own layout): the buffer is rebuilt
+        self._w_hat, self._b, self._phi = w_hat, None, None
+
+    @property
+    def eps_hat(self) -> np.ndarray:
+        """eps_hat, (3,) (also kept as 3 floats for :meth:`evaluate9`)."""
+        return self._eps_hat
+
+    @eps_hat.setter
+    def eps_hat(self, eps_hat: np.ndarray) -> None:
+        self._eps_hat, self._eps_f = eps_hat, None
+
     def _set_state(self, w_hat: np.ndarray, eps_hat: np.ndarray) -> None:
-        # w_hat / eps_hat are replaced, never mutated in place: outputs may keep references.
+        """Install ``w_hat`` (neurons, 3) and ``eps_hat`` (3,) (the one way in: restore, tests)."""
         self.w_hat, self.eps_hat = w_hat, eps_hat
-        n2 = np.dot(self._ones, w_hat * w_hat)
-        self._w_norm = np.sqrt(n2, out=n2)  # |W_hat| per axis (column norms)
+
+    def _buffer(self) -> np.ndarray:
+        """A new (4, neurons) buffer ``[W_hat^T; (Phi)]`` holding the current W_hat, its Phi row free."""
+        if self._b is not None:
+            b = self._b.copy()
+        else:
+            b = np.empty((4, self._w_hat.shape[0]))
+            b[:3] = self._w_hat.T
+        self._b, self._w_hat, self._phi = b, None, None
+        return b
 
     # -- control ---------------------------------------------------------------------------
     def evaluate(self, e: np.ndarray, e_dot: np.ndarray, ref_in: np.ndarray) -> NeuralFxSMCOutput:
@@ -211,21 +263,58 @@ class NeuralFxSMC:
 
     def evaluate_floats(self, e, e_dot, ref_in) -> NeuralFxSMCOutput:
         """:meth:`evaluate` of one subsystem, its inputs as sequences of 3 Python floats (the
-        control loop's path: the per-axis law on floats, numpy only for the 70-neuron network and
-        one allocation for the outputs)."""
-        phi = self.rbf.features_of((*e, *e_dot, *ref_in))  # eq (11), network input [e, e_dot, ref] (Sec IV)
-        kw = np.dot(phi, self.w_hat).tolist()  # W_hat^T Phi; k4 = |W_hat^T Phi| (eq 18)
-        eps = self.eps_hat.tolist()
+        control loop's path, :meth:`evaluate9`)."""
+        return self.evaluate9(*e, *e_dot, *ref_in)
+
+    def evaluate9(self, e0, e1, e2, d0, d1, d2, r0, r1, r2, _cs=math.copysign, _th=math.tanh, _sq=math.sqrt):
+        """:meth:`evaluate` from 9 Python floats: ``e``, ``e_dot``, ``ref_in`` per axis. The law on
+        floats, per axis `axis_law`'s operations in the same order (bit for bit, tests/control/
+        test_float_path.py), written out for the three axes; numpy for the 70-neuron network in a
+        (4, neurons) buffer ``B = [W_hat^T; Phi]``: Phi written into its last row, then one product
+        ``B B^T`` gives ``W_hat^T Phi`` (row 3) and ``|W_hat|^2`` per axis (the diagonal); one
+        allocation for the outputs. ``B B^T`` sums in another order than ``Phi . W_hat`` and
+        ``ones . W_hat**2``: equal to them to rounding. The output also carries the floats
+        :meth:`adapt` and the cascade read back (``_floats``: u, S, xi per axis)."""
+        b = self._b
+        if b is None or self._phi is not None:  # W_hat set from outside, or this state evaluated before:
+            b = self._buffer()  # a new buffer (an earlier output's Phi stays as it was)
+        phi = self._phi = self.rbf.features_of((e0, e1, e2, d0, d1, d2, r0, r1, r2), b[3])  # eq (11), [e, e_dot, ref]
+        (n0, _, _, _), (_, n1, _, _), (_, _, n2, _), (k0, k1, k2, _) = _dot(b, b.T).tolist()
+        k0, k1, k2 = abs(k0), abs(k1), abs(k2)  # k4 = |W_hat^T Phi| (eq 18)
+        eps = self._eps_f
+        if eps is None:
+            eps = self._eps_f = tuple(self._eps_hat.tolist())
+        eps0, eps1, eps2 = eps
         # Lambda in (m/s^2)/m -> output unit: m_hat Lambda (class docstring); 1.0: output unit
-        m_hat = self._gain_scale_of(eps[2])
-        a0, a1, a2 = self._axis
-        k0, k1, k2 = abs(kw[0]), abs(kw[1]), abs(kw[2])
-        u0, s0, c0, x0 = axis_law(e[0], e_dot[0], k0, eps[0], m_hat, a0, SCALAR)
-        u1, s1, c1, x1 = axis_law(e[1], e_dot[1], k1, eps[1], m_hat, a1, SCALAR)
-        u2, s2, c2, x2 = axis_law(e[2], e_dot[2], k2, eps[2], m_hat, a2, SCALAR)
-        buf = np.array((u0, u1, u2, s0, s1, s2, c0, c1, c2, x0, x1, x2, k0, k1, k2))  # one allocation, five views
-        return new_output(buf[0:3], buf[3:6], buf[6:9], buf[12:15], self.eps_hat, self._w_norm, float(phi.max()), phi,
-                          buf[9:12], math.isfinite(u0 + u1 + u2), m_hat)
+        m_hat = min(max(-eps2, self._hover_lo), self._hover_hi) / G_M_S2 if self._accel else 1.0
+        p0, p1, p2 = self._axis  # each (k1, k2, r1, r2, m, alpha, beta, -Lambda, r2 K2, r2 - 1, xi_floor)
+        ka, kb, ra, rb, m, alpha, beta, nl, r2k2, r2m1, xf = p0
+        a = abs(d0)  # axis 0; for each axis: eq (15)/(20), eq (6) form, eq (18)/(21), diag(Xi) of eq (19)/(22) floored
+        s0 = e0 + ka * _cs(abs(e0) ** ra, e0) + kb * _cs(a**rb, d0)
+        x0 = max(r2k2 * a**r2m1, xf)
+        a = abs(s0)
+        c0 = m * _th(alpha ** _th(beta * a - beta) * (a * a))
+        u0 = (m_hat * nl) * s0 - k0 * a**c0 * (1.0 if s0 > 0.0 else (-1.0 if s0 < 0.0 else 0.0 * s0)) - eps0  # sign(S)
+        ka, kb, ra, rb, m, alpha, beta, nl, r2k2, r2m1, xf = p1
+        a = abs(d1)  # axis 1
+        s1 = e1 + ka * _cs(abs(e1) ** ra, e1) + kb * _cs(a**rb, d1)
+        x1 = max(r2k2 * a**r2m1, xf)
+        a = abs(s1)
+        c1 = m * _th(alpha ** _th(beta * a - beta) * (a * a))
+        u1 = (m_hat * nl) * s1 - k1 * a**c1 * (1.0 if s1 > 0.0 else (-1.0 if s1 < 0.0 else 0.0 * s1)) - eps1
+        ka, kb, ra, rb, m, alpha, beta, nl, r2k2, r2m1, xf = p2
+        a = abs(d2)  # axis 2
+        s2 = e2 + ka * _cs(abs(e2) ** ra, e2) + kb * _cs(a**rb, d2)
+        x2 = max(r2k2 * a**r2m1, xf)
+        a = abs(s2)
+        c2 = m * _th(alpha ** _th(beta * a - beta) * (a * a))
+        u2 = (m_hat * nl) * s2 - k2 * a**c2 * (1.0 if s2 > 0.0 else (-1.0 if s2 < 0.0 else 0.0 * s2)) - eps2
+        buf = np.array((u0, u1, u2, s0, s1, s2, c0, c1, c2, x0, x1, x2, k0, k1, k2, _sq(n0), _sq(n1), _sq(n2)))
+        o = _new(NeuralFxSMCOutput)  # new_output(...) without its per-field __setattr__; u, k4, xi: _LAZY
+        o.__dict__.update({"S": buf[3:6], "chi": buf[6:9], "eps_hat": self._eps_hat, "w_norm": buf[15:18],
+                           "max_phi": float(_max(phi)), "phi": phi, "finite": _isfinite(u0 + u1 + u2), "m_hat": m_hat,
+                           "_buf": buf, "_floats": (u0, u1, u2, s0, s1, s2, x0, x1, x2)})
+        return o
 
     def _gain_scale_of(self, eps_z: float) -> float:
         if not self._accel:
@@ -237,38 +326,53 @@ class NeuralFxSMC:
 
         ``hold``: optional (3,) bool mask of axes whose adaptation is frozen (saturated output);
         a batch: (n, 3). Nothing happens when ``out.finite`` is False (per vehicle in a batch).
+
+        One vehicle: ``W_hat^T <- diag(decay) W_hat^T + ((dt / rho1) S^T Xi)^T Phi^T`` as one product
+        ``G B`` of the (3, 4) matrix ``G = [diag(decay) | (dt / rho1) S^T Xi]`` with ``B = [W_hat^T; Phi]``
+        (:meth:`evaluate9`), into a new buffer: the same products as ``W_hat decay + Phi (gains S^T Xi)``,
+        added with at most one rounding fewer (BLAS's fused multiply-add): equal to rounding
+        (tests/control/test_float_path.py: <= 1e-12 relative over 4000 steps; ~4e-16 seen). A held axis' row of G is a row of the identity: its
+        W_hat is copied exactly.
         """
         if not out.finite:
             return
-        S, xi = out.S.tolist(), out.xi.tolist()
-        sx0, sx1, sx2 = S[0] * xi[0], S[1] * xi[1], S[2] * xi[2]  # S^T Xi (Xi diagonal)
+        f = out.__dict__.get("_floats")  # the floats of evaluate9 (else the output's arrays)
+        (s0, s1, s2), (x0, x1, x2) = (out.S.tolist(), out.xi.tolist()) if f is None else (f[3:6], f[6:9])
+        sx0, sx1, sx2 = s0 * x0, s1 * x1, s2 * x2  # S^T Xi (Xi diagonal)
         if self._accel:  # learning gains 1/rho in m/s^2 units -> output unit (the leak is a rate: unscaled)
             m = out.m_hat
             sx0, sx1, sx2 = sx0 * m, sx1 * m, sx2 * m
-        (gw0, gw1, gw2), decay, (ge0, ge1, ge2) = self._gains_of(dt_s, hold)
-        w_new = self.w_hat * decay  # eq (19)/(22): W_hat (1 - dt varsigma / rho1) ...
-        # ... + (dt / rho1) Phi S^T Xi: the outer product as a (neurons, 1) x (1, 3) product (exact: no sums)
-        w_new += np.dot(out.phi[:, None], np.array(((gw0 * sx0, gw1 * sx1, gw2 * sx2),)))
-        e0, e1, e2 = self.eps_hat.tolist()
-        self._set_state(w_new, np.array((e0 + ge0 * sx0, e1 + ge1 * sx1, e2 + ge2 * sx2)))  # eq (19)/(22): eps_hat
+        upd = self._upd.get(None) if (hold is None and dt_s == self._upd_dt) else None  # the loop's usual case
+        if upd is None:
+            upd = self._update_of(dt_s, hold)
+        g_t, g, (gw0, gw1, gw2), (ge0, ge1, ge2) = upd
+        b = self._b
+        if b is None or out.phi is not self._phi:  # not the last output of this state: B from its parts
+            w = self.w_hat
+            b = np.empty((4, w.shape[0]))
+            b[:3], b[3] = w.T, out.phi
+        g_t[3] = (gw0 * sx0, gw1 * sx1, gw2 * sx2)  # (dt / rho1) S^T Xi: G's last column
+        b_new = np.empty(b.shape)
+        _dot(g, b, b_new[:3])  # eq (19)/(22): W_hat^T (1 - dt varsigma / rho1) + (dt / rho1) (S^T Xi)^T Phi^T
+        e0, e1, e2 = self._eps_f if self._eps_f is not None else self._eps_hat.tolist()
+        eps_f = (e0 + ge0 * sx0, e1 + ge1 * sx1, e2 + ge2 * sx2)  # eq (19)/(22): eps_hat
+        self._b, self._w_hat, self._phi = b_new, None, None
+        self._eps_hat, self._eps_f = np.array(eps_f), eps_f
 
-    def _gains_of(self, dt_s: float, hold) -> tuple:
-        """``(dt / rho1 per axis, decay 1 - dt varsigma / rho1, dt / rho2 per axis)`` with ``dt`` 0 on
-        held axes, the decay (3,) or one float when the three are equal; cached per hold pattern for
-        the last ``dt_s`` (the loop's rarely changes)."""
-        if dt_s != self._dt_cached:
-            self._dt_cached, self._gains = dt_s, {}
-        elif hold is None and None in self._gains:  # the loop's usual case
-            return self._gains[None]
+    def _update_of(self, dt_s: float, hold) -> tuple:
+        """``(G^T (4, 3) with diag(decay) in rows 0-2, G = its transpose (a view), dt / rho1 per axis,
+        dt / rho2 per axis)``, ``dt`` 0 and the decay 1 on held axes; cached per hold pattern for the
+        last ``dt_s`` (the loop's rarely changes). Row 3 of G^T is written by :meth:`adapt`."""
+        if dt_s != self._upd_dt:
+            self._upd_dt, self._upd = dt_s, {}
         key = None if hold is None else tuple(hold.tolist() if type(hold) is np.ndarray else (bool(h) for h in hold))
-        g = self._gains.get(key)
-        if g is None:
+        u = self._upd.get(key)
+        if u is None:
             gd = dt_s * (~np.zeros(3, dtype=bool) if key is None else ~np.asarray(key, dtype=bool))
-            decay = 1.0 - gd * self._w_leak
-            d0, d1, d2 = decay.tolist()
-            g = self._gains[key] = (tuple((gd * self._w_gain).tolist()), d0 if d0 == d1 == d2 else decay,
-                                    tuple((gd * self._eps_gain).tolist()))  # one decay: a scalar (faster, the same products)
-        return g
+            g_t = np.zeros((4, 3))
+            g_t[:3] = np.diag(1.0 - gd * self._w_leak)  # eq (19)/(22): the leak's decay 1 - dt varsigma / rho1
+            u = self._upd[key] = (g_t, g_t.T, tuple((gd * self._w_gain).tolist()), tuple((gd * self._eps_gain).tolist()))
+        return u
 
     def step(self, e, e_dot, ref_in, dt_s: float, adapt: bool = True, hold=None) -> NeuralFxSMCOutput:
         """:meth:`evaluate` then (if ``adapt``) :meth:`adapt`. Returns the evaluated output."""

@@ -63,16 +63,18 @@ class RBFN:
         """Phi of eq (11) for inputs ``[e, e_dot, ref]``: ``(neurons,)`` activations in (0, 1]."""
         return self.features_raw(np.concatenate((e, e_dot, ref)))
 
-    def features_of(self, kappa) -> np.ndarray:
+    def features_of(self, kappa, out: np.ndarray | None = None) -> np.ndarray:
         """Phi of eq (11), ``(neurons,)``, for one raw input ``kappa = [e, e_dot, ref]`` given as 9
-        Python floats (one vehicle: numpy's per-call cost dominates on 9 numbers). A new array."""
+        Python floats (one vehicle: numpy's per-call cost dominates on 9 numbers). A new array, or
+        written into ``out`` (a contiguous (neurons,) float64 array, e.g. a row of a buffer) and
+        returned; the same values either way."""
         k0, k1, k2, k3, k4, k5, k6, k7, k8 = kappa
         s0, s1, s2, s3, s4, s5, s6, s7, s8 = self._inv_scale_floats
         t = math.tanh
         n0, n1, n2, n3, n4, n5, n6, n7, n8 = (t(k0 * s0), t(k1 * s1), t(k2 * s2), t(k3 * s3), t(k4 * s4), t(k5 * s5),
                                               t(k6 * s6), t(k7 * s7), t(k8 * s8))  # normalised inputs
         kk = n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3 + n4 * n4 + n5 * n5 + n6 * n6 + n7 * n7 + n8 * n8  # |kn|^2
-        phi = np.dot(self._c_aug, np.array((n0, n1, n2, n3, n4, n5, n6, n7, n8, 1.0, kk * self._inv_2h2)))
+        phi = np.dot(self._c_aug, np.array((n0, n1, n2, n3, n4, n5, n6, n7, n8, 1.0, kk * self._inv_2h2)), out)
         return np.exp(phi, phi)  # eq (11), in place
 
     def features_raw(self, kappa: np.ndarray) -> np.ndarray:

@@ -86,19 +86,22 @@ def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, d
     ``round_to_wire=False``: no rounding (a replay of a log written in JSON, whose float64 inputs
     are what the flight computed with).
     """
-    p, v, rp, rv, ra = (as_floats(est.p_enu_m), as_floats(est.v_enu_m_s), as_floats(ref.p_enu_m), as_floats(ref.v_enu_m_s),
-                        as_floats(ref.a_enu_m_s2))
-    yaw_ref, yaw_vo = ref.yaw_enu_rad, est.yaw_vo_from_mission_rad
+    x = (*as_floats(est.p_enu_m), *as_floats(est.v_enu_m_s), *as_floats(ref.p_enu_m), *as_floats(ref.v_enu_m_s),
+         *as_floats(ref.a_enu_m_s2), ref.yaw_enu_rad, est.yaw_vo_from_mission_rad)
     if round_to_wire:
-        r = _f32_floats(*p, *v, *rp, *rv, *ra, yaw_ref, yaw_vo)
-        p, v, rp, rv, ra, yaw_ref, yaw_vo = r[0:3], r[3:6], r[6:9], r[9:12], r[12:15], r[15], r[16]
-    target = cascade.step_floats(p, v, rp, rv, ra, yaw_ref, dt_s, adapt, v_continuous)
-    # the one finiteness check: everything the command is built from (rotations of finite unit
-    # quaternions stay finite)
-    if not (target.finite and math.isfinite(yaw_vo)):
+        x = _f32_floats(*x)
+    yaw_vo = x[16]
+    target = cascade.step_flat(x[:16], dt_s, adapt, v_continuous)
+    # the one finiteness check: everything the command is built from (AttitudeTarget.finite, on the
+    # floats; rotations of finite unit quaternions stay finite)
+    tq = target.__dict__.get("_q")  # q_enu_flu_d as floats (PositionCascade.step_floats)
+    if tq is None:
+        tq = target.q_enu_flu_d.tolist()
+    thrust = target.thrust
+    if not (target.position.finite and _isfinite(thrust) and _isfinite(yaw_vo) and all(map(_isfinite, tq))):
         return _command(np.full(4, np.nan), math.nan, False, target)
-    q = q_ned_frd_yawed(target.q_enu_flu_d, yaw_vo)
-    return _command(np.array(_f32_floats(*q) if round_to_wire else q), float(target.thrust), True, target)
+    q = q_ned_frd_yawed(tq, yaw_vo)
+    return _command(np.array(_f32_floats(*q) if round_to_wire else q), float(thrust), True, target)
 
 
 def _command(q_d_ned_frd: np.ndarray, thrust_norm: float, finite: bool, target: AttitudeTarget) -> Command:
@@ -109,7 +112,9 @@ def _command(q_d_ned_frd: np.ndarray, thrust_norm: float, finite: bool, target: 
 
 
 _new = object.__new__
+_isfinite = math.isfinite
 _S = math.sqrt(0.5)
+
 
 
 def q_ned_frd_yawed(q_enu_flu, yaw_rad: float) -> list:

@@ -228,8 +228,12 @@ class NeuralFxSMC:
 
     @property
     def eps_hat(self) -> np.ndarray:
-        """eps_hat, (3,) (also kept as 3 floats for :meth:`evaluate9`)."""
-        return self._eps_hat
+        """eps_hat, (3,) (kept as 3 floats for :meth:`evaluate9`; after an update the array is made
+        by the next evaluation, as a view of its output array, or here when read first)."""
+        e = self._eps_hat
+        if e is None:
+            e = self._eps_hat = np.array(self._eps_f)
+        return e
 
     @eps_hat.setter
     def eps_hat(self, eps_hat: np.ndarray) -> None:
@@ -309,9 +313,13 @@ class NeuralFxSMC:
         a = abs(s2)
         c2 = m * _th(alpha ** _th(beta * a - beta) * (a * a))
         u2 = (m_hat * nl) * s2 - k2 * a**c2 * (1.0 if s2 > 0.0 else (-1.0 if s2 < 0.0 else 0.0 * s2)) - eps2
-        buf = np.array((u0, u1, u2, s0, s1, s2, c0, c1, c2, x0, x1, x2, k0, k1, k2, _sq(n0), _sq(n1), _sq(n2)))
+        buf = np.array((u0, u1, u2, s0, s1, s2, c0, c1, c2, x0, x1, x2, k0, k1, k2, _sq(n0), _sq(n1), _sq(n2),
+                        eps0, eps1, eps2))
+        eh = self._eps_hat
+        if eh is None:  # (after an update: the state's array is this view)
+            eh = self._eps_hat = buf[18:21]
         o = _new(NeuralFxSMCOutput)  # new_output(...) without its per-field __setattr__; u, k4, xi: _LAZY
-        o.__dict__.update({"S": buf[3:6], "chi": buf[6:9], "eps_hat": self._eps_hat, "w_norm": buf[15:18],
+        o.__dict__.update({"S": buf[3:6], "chi": buf[6:9], "eps_hat": eh, "w_norm": buf[15:18],
                            "max_phi": float(_max(phi)), "phi": phi, "finite": _isfinite(u0 + u1 + u2), "m_hat": m_hat,
                            "_buf": buf, "_floats": (u0, u1, u2, s0, s1, s2, x0, x1, x2)})
         return o
@@ -354,10 +362,10 @@ class NeuralFxSMC:
         g_t[3] = (gw0 * sx0, gw1 * sx1, gw2 * sx2)  # (dt / rho1) S^T Xi: G's last column
         b_new = np.empty(b.shape)
         _dot(g, b, b_new[:3])  # eq (19)/(22): W_hat^T (1 - dt varsigma / rho1) + (dt / rho1) (S^T Xi)^T Phi^T
-        e0, e1, e2 = self._eps_f if self._eps_f is not None else self._eps_hat.tolist()
+        e0, e1, e2 = self._eps_f if self._eps_f is not None else self.eps_hat.tolist()
         eps_f = (e0 + ge0 * sx0, e1 + ge1 * sx1, e2 + ge2 * sx2)  # eq (19)/(22): eps_hat
         self._b, self._w_hat, self._phi = b_new, None, None
-        self._eps_hat, self._eps_f = np.array(eps_f), eps_f
+        self._eps_hat, self._eps_f = None, eps_f  # (the array: eps_hat)
 
     def _update_of(self, dt_s: float, hold) -> tuple:
         """``(G^T (4, 3) with diag(decay) in rows 0-2, G = its transpose (a view), dt / rho1 per axis,

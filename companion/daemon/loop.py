@@ -89,19 +89,23 @@ def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, d
     x = (*as_floats(est.p_enu_m), *as_floats(est.v_enu_m_s), *as_floats(ref.p_enu_m), *as_floats(ref.v_enu_m_s),
          *as_floats(ref.a_enu_m_s2), ref.yaw_enu_rad, est.yaw_vo_from_mission_rad)
     if round_to_wire:
-        x = _f32_floats(*x)
+        try:
+            x = _F17.unpack(_F17.pack(*x))  # _f32_floats, inline
+        except OverflowError:
+            x = _f32_floats(*x)
     yaw_vo = x[16]
     target = cascade.step_flat(x[:16], dt_s, adapt, v_continuous)
     # the one finiteness check: everything the command is built from (AttitudeTarget.finite, on the
     # floats; rotations of finite unit quaternions stay finite)
-    tq = target.__dict__.get("_q")  # q_enu_flu_d as floats (PositionCascade.step_floats)
+    tq = target.__dict__.get("_q")  # q_enu_flu_d as floats (PositionCascade.step_flat)
     if tq is None:
         tq = target.q_enu_flu_d.tolist()
     thrust = target.thrust
-    if not (target.position.finite and _isfinite(thrust) and _isfinite(yaw_vo) and all(map(_isfinite, tq))):
+    # (q's components are products of sines and cosines: their sum is finite iff each one is)
+    if not (target.position.finite and _isfinite(thrust) and _isfinite(yaw_vo) and _isfinite(tq[0] + tq[1] + tq[2] + tq[3])):
         return _command(np.full(4, np.nan), math.nan, False, target)
     q = q_ned_frd_yawed(tq, yaw_vo)
-    return _command(np.array(_f32_floats(*q) if round_to_wire else q), float(thrust), True, target)
+    return _command(np.array(_F4.unpack(_F4.pack(*q)) if round_to_wire else q), float(thrust), True, target)  # (finite, |q| 1)
 
 
 def _command(q_d_ned_frd: np.ndarray, thrust_norm: float, finite: bool, target: AttitudeTarget) -> Command:
@@ -141,6 +145,7 @@ def _f32_floats(*x: float) -> tuple:
 
 
 _F32 = {n: struct.Struct(f"<{n}f") for n in (4, 17)}
+_F4, _F17 = _F32[4], _F32[17]
 
 
 @dataclass

@@ -46,8 +46,8 @@ from companion.control.params import ControllerConfig
 from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState
 
 THRUST_UNIT_LABEL = {"newton": "N", "normalized": "normalized"}
-_HOLD_ALL = np.ones(3, dtype=bool)
-_HOLD_XY = np.array([True, True, False])
+_HOLD_ALL = (True, True, True)  # hold patterns as tuples: NeuralFxSMC.adapt caches its gains by them
+_HOLD_XY = (True, True, False)
 _new = object.__new__
 
 

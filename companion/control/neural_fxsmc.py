@@ -350,8 +350,8 @@ class NeuralFxSMC:
         if self._accel:  # learning gains 1/rho in m/s^2 units -> output unit (the leak is a rate: unscaled)
             m = out.m_hat
             sx0, sx1, sx2 = sx0 * m, sx1 * m, sx2 * m
-        upd = self._upd.get(None) if (hold is None and dt_s == self._upd_dt) else None  # the loop's usual case
-        if upd is None:
+        upd = self._upd.get(hold) if (dt_s == self._upd_dt and (hold is None or type(hold) is tuple)) else None
+        if upd is None:  # (cached: no hold, or a hold pattern given as a tuple of bools)
             upd = self._update_of(dt_s, hold)
         g_t, g, (gw0, gw1, gw2), (ge0, ge1, ge2) = upd
         b = self._b
@@ -373,7 +373,7 @@ class NeuralFxSMC:
         last ``dt_s`` (the loop's rarely changes). Row 3 of G^T is written by :meth:`adapt`."""
         if dt_s != self._upd_dt:
             self._upd_dt, self._upd = dt_s, {}
-        key = None if hold is None else tuple(hold.tolist() if type(hold) is np.ndarray else (bool(h) for h in hold))
+        key = None if hold is None else tuple(bool(h) for h in (hold.tolist() if type(hold) is np.ndarray else hold))
         u = self._upd.get(key)
         if u is None:
             gd = dt_s * (~np.zeros(3, dtype=bool) if key is None else ~np.asarray(key, dtype=bool))

@@ -33,6 +33,7 @@ from companion.control.cascade import AttitudeTarget, PositionCascade, Reference
 from companion.control.elementwise import as_floats
 from companion.daemon.config import DaemonConfig
 from companion.daemon.estimate import EstimateState
+from companion.daemon.q_command import f32_angles, q_d_of_angles, q_ned_frd_yawed  # noqa: F401 (re-exported)
 from companion.daemon.wakeup import KINDS, make_waiter, set_timer_slack
 from companion.validate import spec_of
 
@@ -104,8 +105,11 @@ def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, d
     # (q's components are products of sines and cosines: their sum is finite iff each one is)
     if not (target.position.finite and _isfinite(thrust) and _isfinite(yaw_vo) and _isfinite(tq[0] + tq[1] + tq[2] + tq[3])):
         return _command(np.full(4, np.nan), math.nan, False, target)
-    q = q_ned_frd_yawed(tq, yaw_vo)
-    return _command(np.array(_F4.unpack(_F4.pack(*q)) if round_to_wire else q), float(thrust), True, target)  # (finite, |q| 1)
+    if round_to_wire:  # from the float32 angles the record keeps: readers derive q_d bit for bit (q_command)
+        q = q_d_of_angles(f32_angles(target.roll_d_rad, target.pitch_d_rad, target.yaw_d_rad), yaw_vo)
+    else:
+        q = q_ned_frd_yawed(tq, yaw_vo)
+    return _command(np.array(q), float(thrust), True, target)  # (finite, |q| 1)
 
 
 def _command(q_d_ned_frd: np.ndarray, thrust_norm: float, finite: bool, target: AttitudeTarget) -> Command:
@@ -117,24 +121,6 @@ def _command(q_d_ned_frd: np.ndarray, thrust_norm: float, finite: bool, target: 
 
 _new = object.__new__
 _isfinite = math.isfinite
-_S = math.sqrt(0.5)
-
-
-
-def q_ned_frd_yawed(q_enu_flu, yaw_rad: float) -> list:
-    """``q_ned_frd_from_q_enu_flu(quat_mul(quat_from_euler(0, 0, yaw_rad), q_enu_flu))`` in closed
-    form (companion.frames; equal to rounding, tested), as 4 floats ``[w, x, y, z]``: the heading
-    rotation about ENU's z, then NED = ENU rotated 180 deg about (1, 1, 0)/sqrt(2) and FRD = FLU
-    rotated 180 deg about x; scalar part made non-negative, as companion.frames does."""
-    w0, x0, y0, z0 = q_enu_flu.tolist() if type(q_enu_flu) is np.ndarray else q_enu_flu
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    w, x, y, z = cy * w0 - sy * z0, cy * x0 - sy * y0, cy * y0 + sy * x0, cy * z0 + sy * w0
-    out = [_S * (w + z), _S * (x + y), _S * (x - y), _S * (w - z)]
-    if out[0] < 0.0:
-        out = [-out[0], -out[1], -out[2], -out[3]]
-    return out
-
-
 def _f32_floats(*x: float) -> tuple:
     """The floats rounded to float32 (round to nearest even, as numpy's cast), as Python floats
     (control_step's docstring). A finite value beyond float32's range becomes +-inf, as in numpy."""

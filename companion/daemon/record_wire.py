@@ -37,11 +37,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import struct
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
 from companion.daemon.record_vo import VO, REL_NS_MAX, VoReadState, VoWriteState, _pack, encode_vo, vo_dict  # noqa: F401
+from companion.daemon.q_command import f32_angles, q_d_of_angles
 from companion.daemon.records import LoopControl, LoopRecord
 from companion.daemon.ros1_codec import Layout, SchemaError, decoder_from_schema
 
@@ -91,7 +93,7 @@ _LOOP_ORDER = ("has_control", "adapt", "sent", "saturated", "tilt_clamped", "vo_
 def _loop_wire() -> list[tuple[str, str, int, str, bool]]:
     """(name, kind, count, ros type, in the control part) of /loop's wire fields, in wire order."""
     fields = {n: (n, k, c, r, False) for n, k, c, r in _LOOP_PLAN if n not in LOOP_DERIVED}
-    fields.update({n: (n, k, c, r, True) for n, k, c, r in _CONTROL_PLAN if n not in LOOP_DERIVED})
+    fields.update({n: (n, k, c, r, True) for n, k, c, r in _CONTROL_PLAN if n not in LOOP_DERIVED and n != "q_d_ned_frd"})
     fields["has_control"] = ("has_control", "bool", 0, "bool", None)
     fields["t_mono_after_log_ns"] = ("t_mono_after_log_ns", "int", 0, "int64", None)
     fields["late_ns"] = ("late_ns", "int", 0, "int64", None)
@@ -100,13 +102,19 @@ def _loop_wire() -> list[tuple[str, str, int, str, bool]]:
 
 
 _LOOP_WIRE = _loop_wire()
+#: q_d as written when it is not the function of the record's angles the daemon sends (q_command)
+QUAT = Layout("companion/QuatWxyz", [("float32", 0, "w"), ("float32", 0, "x"), ("float32", 0, "y"), ("float32", 0, "z")],
+              comment="A quaternion [w, x, y, z].")
 LOOP = Layout("companion/LoopRecord", [(r, c, n) for n, _, c, r, _ in _LOOP_WIRE],
-              _LOOP_STRINGS, arrays=[(VO, "vo")],
+              _LOOP_STRINGS, arrays=[(VO, "vo"), (QUAT, "q_d_ned_frd")],
               comment="One control loop (companion.daemon.records.LoopRecord). ENU/FLU unless a name says ned;\n"
                       "thrust_norm 0..1; NaN: not known; the control fields only mean something when has_control.\n"
                       "Not written, derived (wire version 2): t_mono_ns = log time + t_mono_after_log_ns,\n"
                       "deadline_ns = t_mono_ns - late_ns, e_p_enu_m = p_enu_m - ref_p_enu_m.\n"
-                      "vo (wire version 3): the VO samples received since the previous /loop record.",
+                      "vo (wire version 3): the VO samples received since the previous /loop record.\n"
+                      "q_d_ned_frd (wire version 3): empty when it is what the daemon sends for rpy_d_rad and\n"
+                      "yaw_vo_from_mission_rad (companion.daemon.q_command: f32(yawed(quat_zyx(rpy_d), yaw_vo)));\n"
+                      "the sent attitude target otherwise. NaN when thrust_norm is NaN (nothing sendable).",
               constants=("uint8 WIRE_VERSION=3",))
 _NO_CONTROL_VALUE = {"bool": False, "int": 0}
 
@@ -138,7 +146,41 @@ def encode_loop(rec: LoopRecord, log_time_ns: int | None = None, vo=(), state: V
             vals.extend(v.tolist() if hasattr(v, "tolist") else v)
         else:
             vals.append(_NAN if v is None else v)
-    return _pack(LOOP, vals, [str(getattr(rec, s)) for s in _LOOP_STRINGS], (samples,))
+    return _pack(LOOP, vals, [str(getattr(rec, s)) for s in _LOOP_STRINGS], (samples, _q_d_elements(c, rec)))
+
+
+def derived_q_d(rpy_d, yaw_vo: float, thrust: float) -> tuple:
+    """q_d ``(w, x, y, z)`` as the daemon sends it for the record's float32 ``rpy_d`` and
+    ``yaw_vo`` (companion.daemon.q_command), NaN when the thrust is (the control step's
+    non-finite command)."""
+    if thrust is None or not math.isfinite(thrust) or rpy_d is None or yaw_vo is None:
+        return (_NAN,) * 4
+    try:
+        return q_d_of_angles(f32_angles(*rpy_d), f32_angles(yaw_vo, 0.0, 0.0)[0])
+    except (OverflowError, TypeError, ValueError):  # beyond float32, cos(inf), a null: nothing sendable
+        return (_NAN,) * 4
+
+
+def _q_d_elements(c: LoopControl | None, rec: LoopRecord) -> list:
+    """``q_d_ned_frd``'s array: empty when a reader derives it bit for bit (`derived_q_d`), else
+    the record's own q_d (float32)."""
+    if c is None:
+        return []
+    q = c.q_d_ned_frd.tolist() if hasattr(c.q_d_ned_frd, "tolist") else list(c.q_d_ned_frd)
+    rpy = c.rpy_d_rad.tolist() if hasattr(c.rpy_d_rad, "tolist") else list(c.rpy_d_rad)
+    # what a reader will see: the float32 values of the thrust, the angles and q
+    thrust = _pack_f32(c.thrust_norm)
+    written = _pack_f32(*q)
+    derived = _pack_f32(*derived_q_d(rpy, rec.yaw_vo_from_mission_rad, struct.unpack("<f", thrust)[0]))
+    return [] if derived == written else [written]
+
+
+def _pack_f32(*x: float) -> bytes:
+    """float32 bytes of ``x``, a finite value beyond float32's range as +-inf (as `_pack` writes it)."""
+    try:
+        return struct.pack(f"<{len(x)}f", *x)
+    except OverflowError:
+        return struct.pack(f"<{len(x)}f", *(math.copysign(math.inf, v) if math.isfinite(v) else v for v in x))
 
 
 def _jsonable(v: Any) -> Any:
@@ -188,6 +230,11 @@ def loop_dict(m: dict, log_time_ns: int | None = None, state: VoReadState | None
     if m.get("vo_hold"):
         out["vo_hold"] = True
     if m.get("has_control"):
+        q = m.get("q_d_ned_frd")
+        if isinstance(q, list) and (not q or isinstance(q[0], dict)):  # version 3: derived unless written
+            m = dict(m)
+            m["q_d_ned_frd"] = ([q[0][k] for k in "wxyz"] if q else
+                                list(derived_q_d(m.get("rpy_d_rad"), m.get("yaw_vo_from_mission_rad"), m.get("thrust_norm"))))
         for name, _, _, _ in _CONTROL_PLAN:
             out[name] = _jsonable(m.get(name))
     return out

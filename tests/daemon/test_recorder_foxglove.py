@@ -15,19 +15,24 @@ from mcap_ros1.decoder import DecoderFactory
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.daemon.recorder import Recorder, loop_records, read_mcap
+from companion.daemon.q_command import f32_angles, q_d_of_angles
 from companion.daemon.records import LoopControl, LoopRecord
 
 V = np.array([0.1, -0.2, 1.0])
 
 
+YAW_VO = 0.2  # seq 3: q_d is what the daemon sends for its angles (q_command): derived, not written
+
+
 def _record(seq: int, control: bool) -> LoopRecord:
+    q_d = q_d_of_angles(f32_angles(*V), np.float32(YAW_VO).item()) if seq == 3 else [0.9, 0.1, 0.0, 0.42]
     c = LoopControl(adapt=True, ref_p_enu_m=V, ref_v_enu_m_s=V * 0.5, ref_a_enu_m_s2=V * 0.1, ref_yaw_enu_rad=0.3,
                     e_p_enu_m=V, S=V, chi=V, max_phi=0.5, w_hat_norm=V, eps_hat=V, m_hat=0.05, u_p=V * 1.0001,
-                    thrust_norm=0.45, q_d_ned_frd=np.array([0.9, 0.1, 0.0, 0.42]), rpy_d_rad=V, saturated=False,
+                    thrust_norm=0.45, q_d_ned_frd=np.array(q_d), rpy_d_rad=V, saturated=False,
                     tilt_clamped=True)
     return LoopRecord(seq=seq, t_mono_ns=10 * seq, deadline_ns=9 * seq, period_s=0.01, mode="engaged",
                       vehicle_mode="OFFBOARD", failsafe="none", vo_age_s=None if seq == 0 else 0.004, p_enu_m=V,
-                      v_enu_m_s=np.zeros(3), yaw_enu_rad=0.1, yaw_vo_from_mission_rad=math.nan, sent=control,
+                      v_enu_m_s=np.zeros(3), yaw_enu_rad=0.1, yaw_vo_from_mission_rad=YAW_VO if seq == 3 else math.nan, sent=control,
                       compute_us=80.0, overruns=1, record_drops=2, vo_hold=seq == 2, control=c if control else None)
 
 
@@ -82,7 +87,11 @@ def test_an_independent_ros1_decoder_reads_every_binary_channel(tmp_path):
     assert [m.seq for m in loops] == [0, 1, 2, 3] and [m.has_control for m in loops] == [True, False, True, True]
     assert loops[0].mode == "engaged" and loops[0].vehicle_mode == "OFFBOARD" and loops[2].vo_hold
     assert list(loops[0].u_p) == np.float32(V * 1.0001).tolist() and loops[0].thrust_norm == np.float32(0.45)
-    assert list(loops[0].q_d_ned_frd) == np.float32([0.9, 0.1, 0.0, 0.42]).tolist()  # float32
+    # q_d: written when not what the daemon sends for the record's angles, else derived by the reader
+    assert [[q.w, q.x, q.y, q.z] for q in loops[0].q_d_ned_frd] == [np.float32([0.9, 0.1, 0.0, 0.42]).tolist()]
+    assert list(loops[3].q_d_ned_frd) == [] and ours.messages["/loop"][3][1]["q_d_ned_frd"] == list(
+        q_d_of_angles(f32_angles(*loops[3].rpy_d_rad), loops[3].yaw_vo_from_mission_rad))
+    assert ours.messages["/loop"][0][1]["q_d_ned_frd"] == np.float32([0.9, 0.1, 0.0, 0.42]).tolist()
     assert math.isnan(loops[0].vo_age_s) and math.isnan(loops[1].thrust_norm) and loops[0].tilt_clamped
     for (_, mine), other, t_log in zip(ours.messages["/loop"], loops, log_times["/loop"]):
         for k in ("seq", "period_s", "sent", "overruns", "record_drops", "mode"):

@@ -79,11 +79,12 @@ def control_step(cascade: PositionCascade, est: EstimateState, ref: Reference, d
 
     ``est`` and ``ref`` are in the mission frame (ENU); the cascade's output is already limited
     (tilt, thrust); this only changes frames and checks the result once. The inputs (position,
-    velocity, reference, the VO heading) are rounded to float32 first and q_d (float32 in
-    SET_ATTITUDE_TARGET anyway) after (thrust is not: rounded, 0.3 may become 0.30000001, above
-    its limit; the record keeps it float64): the /loop record keeps float32
-    (companion.daemon.record_wire), so what it holds is exactly what this computed with and a
-    replay reproduces it bit for bit (float32 resolves 1 um at 10 m; VO noise is mm).
+    velocity, reference, the VO heading) are rounded to float32 first, and q_d (float32 in
+    SET_ATTITUDE_TARGET anyway) is built from the float32 angles ``rpy_d`` the record keeps
+    (companion.daemon.q_command: readers derive it bit for bit); the thrust is not rounded here
+    (0.3 may round to 0.30000001, above its limit; the record and the wire keep its float32): the
+    /loop record keeps float32 (companion.daemon.record_wire), so what it holds is exactly what this
+    computed with and a replay reproduces it bit for bit (float32 resolves 1 um at 10 m; VO noise is mm).
     ``round_to_wire=False``: no rounding (a replay of a log written in JSON, whose float64 inputs
     are what the flight computed with).
     """

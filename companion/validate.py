@@ -32,8 +32,7 @@ class ConfigError(ValueError):
 
     ``ConfigError(key, value, allowed, source)``: ``"{source}: {key} = {value!r}: allowed {allowed}"``;
     ``rule=`` instead of ``allowed``: the text after the colon as given;
-    ``text=``: the whole message after ``source:`` (a rule about several values);
-    ``ConfigError("message")``: a free-text error (e.g. a CLI flag).
+    ``text=``: the whole message after ``source:`` (several values); ``ConfigError("message")``: free text (a CLI flag).
     Attributes: ``key``, ``value``, ``rule`` (the text after ``key = value:``), ``source``.
     """
 
@@ -112,8 +111,7 @@ def _bound(x: float | None, lo: bool) -> str:
 class Num:
     """A finite number in ``[lo, hi]`` (``lo_open`` / ``hi_open``: strict; ``None``: unbounded).
     ``integer``: an int. ``allowed``: the rule's text when the range alone does not say it
-    (``1 < r2 < r1 < 2``). ``nullable``: ``null`` allowed (-> None). ``unit`` and ``doc``: what it is
-    (docs, ``companion`` help)."""
+    (``1 < r2 < r1 < 2``). ``nullable``: null allowed (-> None). ``unit``, ``doc``: what it is (help)."""
 
     lo: float | None = None
     hi: float | None = None
@@ -142,13 +140,13 @@ class Num:
         number = isinstance(value, (int, float)) and not isinstance(value, bool)
         if self.integer and number and isinstance(value, float) and value.is_integer() and wording.must_be:
             value = int(value)  # the mock's configs accept 14660.0 as a port
+        null = " or null" if self.nullable else ""
         if not number or not math.isfinite(value) or (self.integer and not isinstance(value, int)):
-            rule = wording.number(self.range_text(), self.integer, self.allowed)
-            raise ConfigError(key, value, rule=rule + (" or null" if self.nullable else ""))
+            raise ConfigError(key, value, rule=wording.number(self.range_text(), self.integer, self.allowed) + null)
         if not self.contains(value):
             rule = f"allowed {self.allowed}" if self.allowed and not wording.must_be else \
                 wording.range(self.range_text(), self.integer)
-            raise ConfigError(key, value, rule=rule + (" or null" if self.nullable else ""))
+            raise ConfigError(key, value, rule=rule + null)
         return int(value) if self.integer else float(value)
 
     def between(self, lo: float | None = None, hi: float | None = None, **kw) -> "Num":
@@ -189,8 +187,8 @@ class Flag:
 
 @dataclass(frozen=True)
 class Text:
-    """A string; ``nonempty``: not ``""``; ``nullable``: ``null`` allowed (-> None);
-    ``check_fn(value)`` raises ValueError("...: what is allowed") for a format (a URL)."""
+    """A string; ``nonempty``: not ``""``; ``nullable``: null allowed (-> None); ``check_fn(value)``
+    raises ValueError("...: what is allowed") for a format (a URL)."""
 
     nonempty: bool = True
     nullable: bool = False
@@ -248,10 +246,9 @@ REQUIRED: Any = dataclasses.MISSING
 def setting(spec, default: Any = REQUIRED, *, key: str | None = None) -> Any:
     """A dataclass field declaring one setting: its ``default`` (``REQUIRED``: none), its ``spec``
     and, when it differs from the field's name, its ``key`` in the file (``"udp.port"``)."""
-    meta = {"spec": spec, "key": key}
     if isinstance(default, (list, dict, set)):
         raise TypeError("a setting's default must be immutable (a tuple, not a list)")
-    return dataclasses.field(default=default, metadata=meta)
+    return dataclasses.field(default=default, metadata={"spec": spec, "key": key})
 
 
 def spec_of(cls: type, name: str):
@@ -288,8 +285,7 @@ class Reader:
     """
 
     def __init__(self, data: Any, source: str | None = None, where: str = "", wording: Wording = ALLOWED):
-        if data is None:
-            data = {}
+        data = {} if data is None else data
         if not isinstance(data, Mapping):
             raise wording.mapping(where, data).at(source)
         self.data, self.source, self.where, self.wording = data, source, where, wording

@@ -5,7 +5,11 @@
   configs/daemon/sitl.yaml): decode a camera datagram, convert, ``Daemon.on_pose`` (gate, estimate,
   ODOMETRY forwarded, /vo record), then ``Daemon._step`` (modes, failsafes, control step,
   SET_ATTITUDE_TARGET over UDP loopback, the /loop `LoopRecord` queued to a running MCAP recorder
-  whose writer thread runs concurrently);
+  whose writer thread runs concurrently); then, outside that figure, what `Daemon._guarded_step` runs
+  after the step, in the period's idle time: the idle garbage collection (companion.daemon.gc_idle;
+  ``loop_parts_us.idle_gc``), with the start-up heap frozen as `Daemon.run` does; ``gc``: the
+  collections during the timed loops, in the loop itself (CPython's automatic collector, counted by
+  ``gc.callbacks``) and in the idle time;
 - ``rates``: `FixedRateScheduler` at 100 and 250 Hz running that loop on the real clock, with each
   wake-up (``timerfd``, the default; ``thread``; ``sleep``, and ``sleep`` with a 1 ms yield-spin
   for comparison): lateness of each start after its absolute deadline (ms), the full loop as run
@@ -22,6 +26,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import math
 import os
 import socket
@@ -162,6 +167,7 @@ def run(args) -> dict:
     from companion.control.neural_fxsmc import NeuralFxSMCState
     from companion.daemon.app import Daemon
     from companion.daemon.config import load_daemon_config
+    from companion.daemon.gc_idle import freeze_start_up
     from companion.daemon.link import Link, VehicleState
     from companion.daemon.loop import control_step
     from companion.daemon.modes import Mode
@@ -218,35 +224,50 @@ def run(args) -> dict:
 
     parts: dict[str, list[int]] | None = None  # the tight loop's split: VO decode, on_pose, _step
 
-    def full_loop(seq: int = 0, deadline_ns: int = 0, period_s: float = 0.01) -> None:
+    in_loop = [False]
+    gc_in_loop = [0, 0, 0]  # CPython's automatic collections that ran inside the timed loop proper
+
+    def on_gc(phase: str, info: dict) -> None:
+        if phase == "start" and in_loop[0]:
+            gc_in_loop[info["generation"]] += 1
+
+    def full_loop(seq: int = 0, deadline_ns: int = 0, period_s: float = 0.01) -> int:
+        """One loop, then what `Daemon._guarded_step` runs after the step; returns the loop's own ns."""
         i = counter[0] = counter[0] + 1
         if i % 50 == 1:  # the vehicle's HEARTBEAT (2 Hz on PX4): armed, in OFFBOARD
             link.vehicle = VehicleState(heartbeat_t_s=link.now_s(), armed=True, custom_mode=6 << 16, mode="OFFBOARD")
+        in_loop[0] = True
         t0 = time.perf_counter_ns()
         pose = pose_from_datagram(vo.decode(datagrams[i % len(datagrams)]), mount)
         t1 = time.perf_counter_ns()
         d.on_pose(pose.with_capture_time(time.monotonic_ns() // 1000))  # as the daemon re-stamps (vo_intake)
         t2 = time.perf_counter_ns()
         d._step(seq, deadline_ns or time.monotonic_ns(), period_s)
+        t3 = time.perf_counter_ns()
+        in_loop[0] = False
+        d.gc_idle.after_step()  # as Daemon._guarded_step: after the send and the records
         if parts is not None:
-            t3 = time.perf_counter_ns()
             parts["vo_decode"].append(t1 - t0)
             parts["on_pose"].append(t2 - t1)
             parts["step"].append(t3 - t2)
+            parts["idle_gc"].append(time.perf_counter_ns() - t3)
+        return t3 - t0
 
+    freeze_start_up()  # as Daemon.run does once started
+    gc.callbacks.append(on_gc)
     try:
         for _ in range(200):
             full_loop()
         ts = []
-        parts = {"vo_decode": [], "on_pose": [], "step": []}
+        parts = {"vo_decode": [], "on_pose": [], "step": [], "idle_gc": []}
+        idle0 = list(d.gc_idle.collections)
         for i in range(n):
-            t0 = time.perf_counter_ns()
-            full_loop(i)
-            ts.append(time.perf_counter_ns() - t0)
+            ts.append(full_loop(i))
             if i % 100 == 99:
                 time.sleep(0.002)  # let the recorder thread drain, as it does between real periods
         loop_us = _stats_us(ts)
         loop_parts_us = {k: _stats_us(v) for k, v in parts.items()}
+        gc_tight = {"in_loop": list(gc_in_loop), "idle": [a - b for a, b in zip(d.gc_idle.collections, idle0)]}
         parts = None
         print(f"bench loop: full loop p50 {loop_us['p50']:.0f} us", file=sys.stderr)
 
@@ -279,6 +300,8 @@ def run(args) -> dict:
 
             live = measure(d.recorder, full_loop, args.jitter_s)
     finally:
+        if on_gc in gc.callbacks:
+            gc.callbacks.remove(on_gc)
         d.recorder.close()
         drops = d.recorder.drops
         files = list(d.recorder.stats.files)
@@ -297,7 +320,8 @@ def run(args) -> dict:
         except Exception as exc:  # reported, not hidden
             send["mavsdk"] = {"error": f"{type(exc).__name__}: {exc}"}
     loops_total = counter[0]
-    return {"step_us": step_us, "loop_us": loop_us, "loop_parts_us": loop_parts_us, "rates": rates, "default_wake": "timerfd", "send_us": send,
+    return {"step_us": step_us, "loop_us": loop_us, "loop_parts_us": loop_parts_us,
+            "gc": {"tight_loop": gc_tight, "idle_collector": d.gc_idle.stats()}, "rates": rates, "default_wake": "timerfd", "send_us": send,
             "record_drops": drops, "load_avg_1min": load[0], "iterations": n, "pinned_cpu": pinned,
             "load_generator": loadgen is not None, "rss_mb": rss_mb, "sched_fifo_priority": args.rt,
             "mcap_bytes_per_loop": mcap_bytes / loops_total if loops_total else math.nan,
@@ -402,7 +426,12 @@ def report(r: dict) -> str:
              f"  control step   us  {f(r['step_us'])}",
              f"  full loop      us  {f(r['loop_us'])}   (record drops {r['record_drops']})"]
     for k, v in r.get("loop_parts_us", {}).items():
-        lines.append(f"    {k:<12} us  {f(v)}")
+        lines.append(f"    {k:<12} us  {f(v)}" + ("   (after the loop, in its idle time: not in the figure above)"
+                                                  if k == "idle_gc" else ""))
+    if "gc" in r:
+        g, ic = r["gc"]["tight_loop"], r["gc"]["idle_collector"]
+        lines.append(f"  gc collections gen 0/1/2 in the tight loops: in the loop {g['in_loop']}, idle {g['idle']}; "
+                     f"idle in all {ic['collections']}, longest {ic['max_us']} us; {ic['frozen']} objects frozen")
     lines[0] += (f", pinned to cpu {r['pinned_cpu']}" if r["pinned_cpu"] is not None else "") + \
         (", load generator on the other core" if r["load_generator"] else "")
     for rate, by in r["rates"].items():

@@ -34,6 +34,7 @@ from companion.daemon.checkpointing import Checkpointing
 from companion.daemon.config import DaemonConfig
 from companion.daemon.control_socket import ControlSocket
 from companion.daemon.estimate import Estimate, EstimateState
+from companion.daemon.gc_idle import IdleCollector, freeze_start_up
 from companion.daemon.inputs import Inputs
 from companion.daemon.link import Link, signing_of
 from companion.daemon.loop import FixedRateScheduler, VelocityContinuity, control_step, daemon_cascade
@@ -79,6 +80,7 @@ class Daemon(Inputs, Checkpointing):
         self.link: Link | None = None
         self.scheduler = FixedRateScheduler(cfg.rate_hz, self._guarded_step, clock_ns, spin_s=cfg.spin_s)
         self.step_errors = 0
+        self.gc_idle = IdleCollector()  # collections after the step, not in it (companion.daemon.gc_idle)
         self.heartbeat_ok = True
         self.mode = Mode.SHADOW if cfg.shadow else Mode.IDLE
         self.px4_has_it = False  # taken_over because PX4 took the vehicle: nothing streamed (modes.px4_took_it)
@@ -231,6 +233,7 @@ class Daemon(Inputs, Checkpointing):
                     self.command_land(f"exception in the control loop: {type(exc).__name__}")
             except Exception:  # noqa: BLE001 - recording or the LAND request failed too; keep looping
                 pass
+        self.gc_idle.after_step()  # after the send and the records: in the period's idle time
 
     def _step(self, seq: int, deadline_ns: int, period_s: float) -> None:
         t_start = self.clock_ns()
@@ -369,6 +372,7 @@ class Daemon(Inputs, Checkpointing):
     async def run(self) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         await self.start()
+        freeze_start_up()  # the start-up heap out of every later collection (companion.daemon.gc_idle)
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self.stop_event.set)

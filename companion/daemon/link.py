@@ -44,7 +44,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from companion.daemon.config import LinkConfig  # noqa: E402 (defaults and limits declared once, there)
 from companion.daemon.link_health import RebootDetector  # noqa: E402
-from companion.daemon.link_tx import AttitudeTargetSender  # noqa: E402
+from companion.daemon.link_tx import AttitudeTargetSender, OdometrySender  # noqa: E402
 from companion.daemon.link_rx import RxGuard  # noqa: E402
 from companion import frames_floats as ff  # noqa: E402
 from companion.control.elementwise import as_floats  # noqa: E402
@@ -207,7 +207,9 @@ class Link(RxGuard):
         self.signing = signing
         if signing is not None:
             signing.attach(self.conn.mav)  # sign what we send; refuse unsigned / forged / replayed frames
-        self._attitude_tx = AttitudeTargetSender(self.conn.mav, sys.modules[type(self.conn.mav).__module__])
+        dialect = sys.modules[type(self.conn.mav).__module__]
+        self._attitude_tx = AttitudeTargetSender(self.conn.mav, dialect)  # framed without pymavlink's objects
+        self._odometry_tx = OdometrySender(self.conn.mav, dialect)
         self.url = url
         self.target_sysid, self.target_compid = target_sysid, target_compid
         self.clock_ns = clock_ns
@@ -375,7 +377,7 @@ class Link(RxGuard):
         pose_cov = [math.nan] * 21
         if math.isfinite(pose_var_m2):
             pose_cov[0] = pose_cov[6] = pose_cov[11] = float(pose_var_m2)
-        self.conn.mav.odometry_send(
+        self._odometry_tx.send(  # pymavlink's frame, built without its message objects (companion.daemon.link_tx)
             int(pose.capture_time_us), mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD,
             n, e, -u, list(ff.q_ned_frd_from_q_enu_flu(q_enu_flu)),  # NED position, FRD-in-NED attitude
             vx, -vy, -vz, wx, -wy, -wz,  # FLU -> FRD

@@ -10,6 +10,10 @@
   ``loop_parts_us.idle_gc``), with the start-up heap frozen as `Daemon.run` does; ``gc``: the
   collections during the timed loops, in the loop itself (CPython's automatic collector, counted by
   ``gc.callbacks``) and in the idle time;
+  ``loop_us.after_drain`` / ``loop_us.others``: the tight loop sleeps 2 ms every 100 loops so that the
+  recorder's writer drains (SCHED_FIFO on one core: it runs only then); the loop right after each
+  drain runs cold (~3-4 x the others: caches, and ODOMETRY forwarded after the gap), and these are
+  1 % of the loops, i.e. exactly where ``loop_us``'s p99 falls: hence the two populations apart;
 - ``rates``: `FixedRateScheduler` at 100 and 250 Hz running that loop on the real clock, with each
   wake-up (``timerfd``, the default; ``thread``; ``sleep``, and ``sleep`` with a 1 ms yield-spin
   for comparison): lateness of each start after its absolute deadline (ms), the full loop as run
@@ -266,6 +270,10 @@ def run(args) -> dict:
             if i % 100 == 99:
                 time.sleep(0.002)  # let the recorder thread drain, as it does between real periods
         loop_us = _stats_us(ts)
+        # the loop right after each drain (every 100th: cold, and the one that forwards ODOMETRY
+        # after the gap) against the others: the p99 of ``loop_us`` sits on that 1 % by construction
+        loop_us["after_drain"] = {k: v for k, v in _stats_us(ts[100::100]).items() if k in ("p50", "max", "n")}
+        loop_us["others"] = _stats_us([x for k, x in enumerate(ts) if k % 100 or k == 0])
         loop_parts_us = {k: _stats_us(v) for k, v in parts.items()}
         gc_tight = {"in_loop": list(gc_in_loop), "idle": [a - b for a, b in zip(d.gc_idle.collections, idle0)]}
         parts = None
@@ -425,6 +433,10 @@ def report(r: dict) -> str:
     lines = [f"companion bench loop ({r['iterations']} iterations, load {r['load_avg_1min']:.2f})",
              f"  control step   us  {f(r['step_us'])}",
              f"  full loop      us  {f(r['loop_us'])}   (record drops {r['record_drops']})"]
+    if "after_drain" in r["loop_us"]:
+        a, o = r["loop_us"]["after_drain"], r["loop_us"]["others"]
+        lines.append(f"    the {a['n']} loops right after a drain: p50 {a['p50']:.1f} max {a['max']:.1f}; the other "
+                     f"{o['n']}: p50 {o['p50']:.1f} p99 {o['p99']:.1f} max {o['max']:.1f}")
     for k, v in r.get("loop_parts_us", {}).items():
         lines.append(f"    {k:<12} us  {f(v)}" + ("   (after the loop, in its idle time: not in the figure above)"
                                                   if k == "idle_gc" else ""))

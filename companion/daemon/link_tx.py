@@ -38,6 +38,7 @@ class FrameWriter:
         self.payload = msg.unpacker if msg.unpacker.format == payload_format else None
         self._msgid, self._extra = msg.id, bytes((msg.crc_extra,))
         self._x25crc = dialect.x25crc
+        self._mcrf4xx = getattr(dialect, "mcrf4xx", None)  # pymavlink's C CRC (fastcrc), None without it
         self._v2 = float(dialect.WIRE_PROTOCOL_VERSION) == 2.0
 
     def framed_here(self) -> bool:
@@ -54,9 +55,13 @@ class FrameWriter:
         head = _HEADER.pack(MAVLINK2_MAGIC, len(payload), 0, 0, m.seq, m.srcSystem, m.srcComponent, msgid & 0xFFFF,
                             msgid >> 16)
         body = head[1:] + payload
-        crc = self._x25crc(body)
-        crc.accumulate(self._extra)
-        buf = head[:1] + body + _CRC.pack(crc.crc)
+        if self._mcrf4xx is not None:  # one call over header, payload and CRC_EXTRA (x25crc's arithmetic)
+            crc = self._mcrf4xx(body + self._extra, 0xFFFF)
+        else:
+            c = self._x25crc(body)
+            c.accumulate(self._extra)
+            crc = c.crc
+        buf = head[:1] + body + _CRC.pack(crc)
         m.file.write(buf)
         m.seq = (m.seq + 1) % 256
         m.total_packets_sent += 1

@@ -108,3 +108,17 @@ def test_odometry_frames_equal_pymavlinks_and_parse_back():
     tx.send(*ODOMETRY_CASES[0])
     ref.odometry_send(*ODOMETRY_CASES[0])
     assert signed.file.frames[-1] == ref.file.frames[-1]
+
+
+def test_the_pure_python_crc_gives_the_same_frames():
+    ours, ref = _pair()
+    tx = OdometrySender(ours, m)
+    att = AttitudeTargetSender(ours, m)
+    tx._mcrf4xx = att._mcrf4xx = None  # as without pymavlink's fastcrc
+    for args in ODOMETRY_CASES:
+        tx.send(*args)
+        ref.odometry_send(*args)
+        assert ours.file.frames[-1] == ref.file.frames[-1]
+    att.send(*CASES[1])
+    ref.set_attitude_target_send(*CASES[1])
+    assert ours.file.frames[-1] == ref.file.frames[-1]

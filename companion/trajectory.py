@@ -278,8 +278,20 @@ class TakeoffRamp:
 
     def __init__(self, p0_enu_m: np.ndarray, yaw_enu_rad: float, altitude_m: float, ramp_s: float) -> None:
         self.p0, self.yaw, self.alt, self.ramp_s = np.asarray(p0_enu_m, float), yaw_enu_rad, altitude_m, ramp_s
+        # the reference is constant once the ramp is over, and throughout a hold (altitude 0): built
+        # once by the formula below (the same values, bit for bit), its arrays read-only since the
+        # loop shares them with every record (issue 14: ~8 us a step saved)
+        self._hold = altitude_m == 0.0 and math.copysign(1.0, altitude_m) > 0  # (-0.0 would give vz -0.0 on the ramp)
+        self._top = self._ramp(ramp_s) if math.isfinite(ramp_s) and ramp_s > 0 else None
+        for a in (self._top.p_enu_m, self._top.v_enu_m_s, self._top.a_enu_m_s2) if self._top is not None else ():
+            a.flags.writeable = False
 
     def reference(self, t_s: float) -> Reference:
+        if self._top is not None and (t_s >= self.ramp_s or (self._hold and t_s >= 0.0)):
+            return self._top
+        return self._ramp(t_s)
+
+    def _ramp(self, t_s: float) -> Reference:
         f = min(max(t_s / self.ramp_s, 0.0), 1.0)
         vz = self.alt / self.ramp_s if 0.0 <= t_s < self.ramp_s else 0.0
         return Reference(self.p0 + np.array([0.0, 0.0, self.alt * f]), np.array([0.0, 0.0, vz]), np.zeros(3), self.yaw)

@@ -21,7 +21,7 @@ import signal
 import sys
 import time
 from collections import deque
-from dataclasses import replace
+from dataclasses import fields, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -53,6 +53,26 @@ from companion.daemon.vo_sources import (
 )
 from companion.frames import q_ned_frd_from_q_enu_flu
 from companion.trajectory import TakeoffRamp
+
+def _fields_if_plain(cls) -> frozenset | None:
+    """The field names of a frozen dataclass `built` may fill directly (no ``__post_init__``, no slots)."""
+    ok = not hasattr(cls, "__post_init__") and "__slots__" not in cls.__dict__
+    return frozenset(f.name for f in fields(cls)) if ok else None
+
+
+_LOOP_FIELDS, _CONTROL_FIELDS = _fields_if_plain(LoopRecord), _fields_if_plain(LoopControl)
+
+
+def built(cls, names: frozenset | None, kw: dict):
+    """``cls(**kw)`` for a frozen dataclass, without its per-field ``object.__setattr__`` (~4-9 us a
+    record): the same instance (fields, equality, hash) when ``kw`` names every field; the
+    constructor otherwise (a field added with a default, a check in ``__post_init__``)."""
+    if names is None or kw.keys() != names:
+        return cls(**kw)
+    o = object.__new__(cls)
+    o.__dict__.update(kw)
+    return o
+
 
 #: Streams of PX4's onboard link the daemon does not use, switched off so that parsing them costs
 #: no CPU and a serial link keeps its bandwidth (HIGHRES_IMU, ATTITUDE, VFR_HUD, PX4's ODOMETRY).
@@ -257,12 +277,12 @@ class Daemon(Inputs, Checkpointing):
         est_in, hold, control, sent = est, False, None, False
         if compute:
             est, hold, control, sent = self._control(seq, t_start, est, controlling)
-        self.recorder.offer("/loop", LoopRecord(
+        self.recorder.offer("/loop", built(LoopRecord, _LOOP_FIELDS, dict(
             seq=seq, t_mono_ns=t_start, deadline_ns=deadline_ns, period_s=period_s, mode=mode, vehicle_mode=vehicle_mode,
             failsafe=failsafe, vo_age_s=est_in.age_s if math.isfinite(est_in.age_s) else None, p_enu_m=est_in.p_enu_m,
             v_enu_m_s=est.v_enu_m_s, yaw_enu_rad=est_in.yaw_enu_rad, yaw_vo_from_mission_rad=est_in.yaw_vo_from_mission_rad,
             vo_hold=hold, vo_resets=est_in.resets, control=control, sent=sent, compute_us=(self.clock_ns() - t_start) * 1e-3,
-            overruns=self.scheduler.stats.overruns, record_drops=self.recorder.drops), t_start)
+            overruns=self.scheduler.stats.overruns, record_drops=self.recorder.drops)), t_start)
         if self.notifier.loop(seq, self.link.vehicle.heartbeat_t_s > -math.inf and est.valid):
             self.event("ready", "link and VO up")
 
@@ -286,12 +306,12 @@ class Daemon(Inputs, Checkpointing):
                            self.v_continuity.check(seq, est.resets, hold))
         tgt = cmd.target
         out = tgt.position
-        control = LoopControl(
+        control = built(LoopControl, _CONTROL_FIELDS, dict(
             adapt=adapt, ref_p_enu_m=ref.p_enu_m, ref_v_enu_m_s=ref.v_enu_m_s, ref_a_enu_m_s2=ref.a_enu_m_s2,
             ref_yaw_enu_rad=ref.yaw_enu_rad, e_p_enu_m=est.p_enu_m - ref.p_enu_m, S=out.S, chi=out.chi,
             max_phi=out.max_phi, w_hat_norm=out.w_norm, eps_hat=out.eps_hat, m_hat=out.m_hat, u_p=tgt.u_p,
             thrust_norm=cmd.thrust_norm, q_d_ned_frd=cmd.q_d_ned_frd, rpy_d_rad=tgt.euler_d_rad,
-            saturated=bool(tgt.saturated), tilt_clamped=bool(tgt.tilt_saturated and self.cascade.tilt_bound_by_extra))
+            saturated=bool(tgt.saturated), tilt_clamped=bool(tgt.tilt_saturated and self.cascade.tilt_bound_by_extra)))
         modes.nan_failsafe(self, cmd.finite, controlling, seq)
         sent = bool(cmd.finite and controlling and self.link.send_attitude_target(cmd.q_d_ned_frd, cmd.thrust_norm))
         if adapt:

@@ -54,6 +54,7 @@ from companion.daemon.vo_sources import (
 from companion.frames import q_ned_frd_from_q_enu_flu
 from companion.trajectory import TakeoffRamp
 
+
 def _fields_if_plain(cls) -> frozenset | None:
     """The field names of a frozen dataclass `built` may fill directly (no ``__post_init__``, no slots)."""
     ok = not hasattr(cls, "__post_init__") and "__slots__" not in cls.__dict__
@@ -65,7 +66,7 @@ _LOOP_FIELDS, _CONTROL_FIELDS = _fields_if_plain(LoopRecord), _fields_if_plain(L
 
 def built(cls, names: frozenset | None, kw: dict):
     """``cls(**kw)`` for a frozen dataclass, without its per-field ``object.__setattr__`` (~4-9 us a
-    record): the same instance (fields, equality, hash) when ``kw`` names every field; the
+    record): an equal record (the same ``__dict__``, still frozen) when ``kw`` names every field; the
     constructor otherwise (a field added with a default, a check in ``__post_init__``)."""
     if names is None or kw.keys() != names:
         return cls(**kw)

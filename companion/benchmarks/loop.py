@@ -5,7 +5,15 @@
   configs/daemon/sitl.yaml): decode a camera datagram, convert, ``Daemon.on_pose`` (gate, estimate,
   ODOMETRY forwarded, /vo record), then ``Daemon._step`` (modes, failsafes, control step,
   SET_ATTITUDE_TARGET over UDP loopback, the /loop `LoopRecord` queued to a running MCAP recorder
-  whose writer thread runs concurrently);
+  whose writer thread runs concurrently); then, outside that figure, what `Daemon._guarded_step` runs
+  after the step, in the period's idle time: the idle garbage collection (companion.daemon.gc_idle;
+  ``loop_parts_us.idle_gc``), with the start-up heap frozen as `Daemon.run` does; ``gc``: the
+  collections during the timed loops, in the loop itself (CPython's automatic collector, counted by
+  ``gc.callbacks``) and in the idle time;
+  ``loop_us.after_drain`` / ``loop_us.others``: the tight loop sleeps 2 ms every 100 loops so that the
+  recorder's writer drains (SCHED_FIFO on one core: it runs only then); the loop right after each
+  drain runs cold (~3-4 x the others: caches, and ODOMETRY forwarded after the gap), and these are
+  1 % of the loops, i.e. exactly where ``loop_us``'s p99 falls: hence the two populations apart;
 - ``rates``: `FixedRateScheduler` at 100 and 250 Hz running that loop on the real clock, with each
   wake-up (``timerfd``, the default; ``thread``; ``sleep``, and ``sleep`` with a 1 ms yield-spin
   for comparison): lateness of each start after its absolute deadline (ms), the full loop as run
@@ -22,9 +30,9 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import math
 import os
-import socket
 import sys
 import tempfile
 import time
@@ -37,7 +45,6 @@ HELP = "full daemon loop (VO decode, control step, send, record): us p50/p99, ji
 
 
 from companion.daemon.app import SWITCH_INTERVAL_S  # noqa: E402
-from companion.procs import free_udp_port  # noqa: E402
 
 
 def add_arguments(p) -> None:
@@ -52,108 +59,8 @@ def add_arguments(p) -> None:
                    help="run at SCHED_FIFO priority PRIO, as systemd/companion.service runs the daemon (default 0: as started)")
 
 
-def _stats_us(ns: list[int]) -> dict:
-    a = np.asarray(ns, dtype=float) / 1e3
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": int(a.size)}
 
-
-class _Peer:
-    """A UDP socket on loopback that receives everything and sends a PX4-like HEARTBEAT at 2 Hz to
-    whoever wrote to it (and to ``announce_to``), so MAVSDK finds an autopilot. It runs in its own
-    process (forked; on another core than this one if there is one), as the vehicle side does: a
-    thread here would wake on every send and take the GIL in the middle of the loop it measures."""
-
-    def __init__(self, announce_to: tuple[str, int] | None = None) -> None:
-        import multiprocessing as mp
-
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
-        ctx = mp.get_context("fork")
-        self._count = ctx.Value("q", 0)
-        self._stop = ctx.Event()
-        self._proc = ctx.Process(target=self._run, args=(announce_to,), daemon=True)
-        self._proc.start()
-        self.sock.close()  # the child has it
-
-    @property
-    def received(self) -> int:
-        return self._count.value
-
-    def _run(self, announce_to) -> None:
-        from pymavlink.dialects.v20 import common as m
-
-        mine = os.sched_getaffinity(0)
-        others = set(range(os.cpu_count() or 1)) - mine
-        if others:
-            os.sched_setaffinity(0, others)
-        try:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            pass
-        mav = m.MAVLink(None, srcSystem=1, srcComponent=1)
-        peers = set([announce_to] if announce_to else [])
-        last = 0.0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now - last > 0.5:
-                last = now
-                hb = m.MAVLink_heartbeat_message(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4,
-                                                 m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, m.MAV_STATE_STANDBY, 3)
-                data = hb.pack(mav)
-                for p in list(peers):
-                    self.sock.sendto(data, p)
-            try:
-                _, addr = self.sock.recvfrom(4096)
-                with self._count.get_lock():
-                    self._count.value += 1
-                peers.add(addr)
-            except (socket.timeout, OSError):
-                pass
-
-    def close(self) -> None:
-        self._stop.set()
-        self._proc.join(2)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(2)
-
-
-def _mavsdk_send_us(iterations: int) -> dict:
-    from mavsdk import ComponentType, Configuration, Mavsdk
-    from mavsdk.plugins.offboard.offboard import Attitude, Offboard
-
-    port = free_udp_port()
-    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
-    try:
-        result = sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        peer = _Peer(announce_to=("127.0.0.1", port))
-        try:
-            system = sdk.first_autopilot(5.0)
-            if system is None:
-                raise RuntimeError(f"MAVSDK found no autopilot on udpin://127.0.0.1:{port} ({result})")
-            offboard = Offboard(system)
-            att = Attitude(roll_deg=1.0, pitch_deg=-2.0, yaw_deg=30.0, thrust_value=0.5)
-            for _ in range(200):
-                offboard.set_attitude(att)
-            time.sleep(0.3)
-            before = peer.received
-            ts = []
-            for i in range(iterations):
-                att = Attitude(roll_deg=1.0, pitch_deg=-2.0, yaw_deg=30.0 + (i % 10), thrust_value=0.5)
-                t0 = time.perf_counter_ns()
-                offboard.set_attitude(att)
-                ts.append(time.perf_counter_ns() - t0)
-                time.sleep(0.0005)  # paced, so the peer can count what arrives
-            time.sleep(0.3)
-            out = _stats_us(ts)
-            out["datagrams_at_peer"] = peer.received - before  # includes MAVSDK's own heartbeats/re-sends
-            return out
-        finally:
-            peer.close()
-    finally:
-        sdk.destroy()
+from companion.benchmarks._send_peer import _Peer, _mavsdk_send_us, _stats_us  # noqa: E402 (the send timing)
 
 
 def run(args) -> dict:
@@ -162,6 +69,7 @@ def run(args) -> dict:
     from companion.control.neural_fxsmc import NeuralFxSMCState
     from companion.daemon.app import Daemon
     from companion.daemon.config import load_daemon_config
+    from companion.daemon.gc_idle import freeze_start_up
     from companion.daemon.link import Link, VehicleState
     from companion.daemon.loop import control_step
     from companion.daemon.modes import Mode
@@ -218,35 +126,54 @@ def run(args) -> dict:
 
     parts: dict[str, list[int]] | None = None  # the tight loop's split: VO decode, on_pose, _step
 
-    def full_loop(seq: int = 0, deadline_ns: int = 0, period_s: float = 0.01) -> None:
+    in_loop = [False]
+    gc_in_loop = [0, 0, 0]  # CPython's automatic collections that ran inside the timed loop proper
+
+    def on_gc(phase: str, info: dict) -> None:
+        if phase == "start" and in_loop[0]:
+            gc_in_loop[info["generation"]] += 1
+
+    def full_loop(seq: int = 0, deadline_ns: int = 0, period_s: float = 0.01) -> int:
+        """One loop, then what `Daemon._guarded_step` runs after the step; returns the loop's own ns."""
         i = counter[0] = counter[0] + 1
         if i % 50 == 1:  # the vehicle's HEARTBEAT (2 Hz on PX4): armed, in OFFBOARD
             link.vehicle = VehicleState(heartbeat_t_s=link.now_s(), armed=True, custom_mode=6 << 16, mode="OFFBOARD")
+        in_loop[0] = True
         t0 = time.perf_counter_ns()
         pose = pose_from_datagram(vo.decode(datagrams[i % len(datagrams)]), mount)
         t1 = time.perf_counter_ns()
         d.on_pose(pose.with_capture_time(time.monotonic_ns() // 1000))  # as the daemon re-stamps (vo_intake)
         t2 = time.perf_counter_ns()
         d._step(seq, deadline_ns or time.monotonic_ns(), period_s)
+        t3 = time.perf_counter_ns()
+        in_loop[0] = False
+        d.gc_idle.after_step()  # as Daemon._guarded_step: after the send and the records
         if parts is not None:
-            t3 = time.perf_counter_ns()
             parts["vo_decode"].append(t1 - t0)
             parts["on_pose"].append(t2 - t1)
             parts["step"].append(t3 - t2)
+            parts["idle_gc"].append(time.perf_counter_ns() - t3)
+        return t3 - t0
 
+    freeze_start_up()  # as Daemon.run does once started
+    gc.callbacks.append(on_gc)
     try:
         for _ in range(200):
             full_loop()
         ts = []
-        parts = {"vo_decode": [], "on_pose": [], "step": []}
+        parts = {"vo_decode": [], "on_pose": [], "step": [], "idle_gc": []}
+        idle0 = list(d.gc_idle.collections)
         for i in range(n):
-            t0 = time.perf_counter_ns()
-            full_loop(i)
-            ts.append(time.perf_counter_ns() - t0)
+            ts.append(full_loop(i))
             if i % 100 == 99:
                 time.sleep(0.002)  # let the recorder thread drain, as it does between real periods
         loop_us = _stats_us(ts)
+        # the loop right after each drain (every 100th: cold, and the one that forwards ODOMETRY
+        # after the gap) against the others: the p99 of ``loop_us`` sits on that 1 % by construction
+        loop_us["after_drain"] = {k: v for k, v in _stats_us(ts[100::100]).items() if k in ("p50", "max", "n")}
+        loop_us["others"] = _stats_us([x for k, x in enumerate(ts) if k % 100 or k == 0])
         loop_parts_us = {k: _stats_us(v) for k, v in parts.items()}
+        gc_tight = {"in_loop": list(gc_in_loop), "idle": [a - b for a, b in zip(d.gc_idle.collections, idle0)]}
         parts = None
         print(f"bench loop: full loop p50 {loop_us['p50']:.0f} us", file=sys.stderr)
 
@@ -279,6 +206,8 @@ def run(args) -> dict:
 
             live = measure(d.recorder, full_loop, args.jitter_s)
     finally:
+        if on_gc in gc.callbacks:
+            gc.callbacks.remove(on_gc)
         d.recorder.close()
         drops = d.recorder.drops
         files = list(d.recorder.stats.files)
@@ -297,7 +226,8 @@ def run(args) -> dict:
         except Exception as exc:  # reported, not hidden
             send["mavsdk"] = {"error": f"{type(exc).__name__}: {exc}"}
     loops_total = counter[0]
-    return {"step_us": step_us, "loop_us": loop_us, "loop_parts_us": loop_parts_us, "rates": rates, "default_wake": "timerfd", "send_us": send,
+    return {"step_us": step_us, "loop_us": loop_us, "loop_parts_us": loop_parts_us,
+            "gc": {"tight_loop": gc_tight, "idle_collector": d.gc_idle.stats()}, "rates": rates, "default_wake": "timerfd", "send_us": send,
             "record_drops": drops, "load_avg_1min": load[0], "iterations": n, "pinned_cpu": pinned,
             "load_generator": loadgen is not None, "rss_mb": rss_mb, "sched_fifo_priority": args.rt,
             "mcap_bytes_per_loop": mcap_bytes / loops_total if loops_total else math.nan,
@@ -401,8 +331,17 @@ def report(r: dict) -> str:
     lines = [f"companion bench loop ({r['iterations']} iterations, load {r['load_avg_1min']:.2f})",
              f"  control step   us  {f(r['step_us'])}",
              f"  full loop      us  {f(r['loop_us'])}   (record drops {r['record_drops']})"]
+    if "after_drain" in r["loop_us"]:
+        a, o = r["loop_us"]["after_drain"], r["loop_us"]["others"]
+        lines.append(f"    the {a['n']} loops right after a drain: p50 {a['p50']:.1f} max {a['max']:.1f}; the other "
+                     f"{o['n']}: p50 {o['p50']:.1f} p99 {o['p99']:.1f} max {o['max']:.1f}")
     for k, v in r.get("loop_parts_us", {}).items():
-        lines.append(f"    {k:<12} us  {f(v)}")
+        lines.append(f"    {k:<12} us  {f(v)}" + ("   (after the loop, in its idle time: not in the figure above)"
+                                                  if k == "idle_gc" else ""))
+    if "gc" in r:
+        g, ic = r["gc"]["tight_loop"], r["gc"]["idle_collector"]
+        lines.append(f"  gc collections gen 0/1/2 in the tight loops: in the loop {g['in_loop']}, idle {g['idle']}; "
+                     f"idle in all {ic['collections']}, longest {ic['max_us']} us; {ic['frozen']} objects frozen")
     lines[0] += (f", pinned to cpu {r['pinned_cpu']}" if r["pinned_cpu"] is not None else "") + \
         (", load generator on the other core" if r["load_generator"] else "")
     for rate, by in r["rates"].items():

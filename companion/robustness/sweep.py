@@ -6,7 +6,8 @@ arguments, so the backends (:func:`run_cases`: in-process for one worker,
 ``concurrent.futures.ProcessPoolExecutor`` for more, Ray tasks with ``ray_address``) give the
 same results, gathered in case order. The batch backend (:func:`run_case_group`, ``batch=``
 groups of cases per process) flies Neural-FxSMC through ``sitl_mock.world.batch.run_batch``
-(equal to ``offline.run`` to rounding, so the verdicts agree). :func:`summarise` builds the JSON of
+(equal to ``offline.run`` to rounding, so the verdicts agree; its Neural-FxSMC batch on the compiled
+copy ``sitl_mock.world.law_kernel`` unless ``batch_law="numpy"``). :func:`summarise` builds the JSON of
 `companion bench robustness`.
 """
 
@@ -57,12 +58,16 @@ def run_case(seed: int, index: int, controllers: Iterable[str] = CONTROLLERS,
 
 
 def run_case_group(seed: int, indices: Iterable[int], controllers: Iterable[str] = CONTROLLERS,
-                   config: str | pathlib.Path = DEFAULT_CONFIG, duration_s: float | None = None) -> list[dict]:
+                   config: str | pathlib.Path = DEFAULT_CONFIG, duration_s: float | None = None,
+                   batch_law: str = "numba") -> list[dict]:
     """:func:`run_case` for a group of cases in one process, the batch backend: the controllers
     the batch simulator steps (``sitl_mock.world.batch.BATCHED``: Neural-FxSMC on the PX4-like
     inner loop) fly every case of the group at once (``run_batch``, the same equations, equal to
     ``offline.run`` to rounding); the others (FxSMC, the PX4 cascade: not batched) fly each case
-    through ``offline.run`` as in :func:`run_case`. ``duration_s``: a shorter mission (tests)."""
+    through ``offline.run`` as in :func:`run_case`. ``duration_s``: a shorter mission (tests).
+    ``batch_law``: the batch's Neural-FxSMC, ``"numba"`` (``sitl_mock.world.law_kernel``, a compiled
+    copy, the default) or ``"numpy"`` (companion/control's ``PositionCascadeBatch``, the reference);
+    both give the same verdicts (tests/plant/test_batch_law.py)."""
     from sitl_mock.world import batch, offline as sim  # noqa: PLC0415
     from companion.config import load_controller_config  # noqa: PLC0415
     from sitl_mock.world.scenario import Scenario  # noqa: PLC0415
@@ -77,7 +82,7 @@ def run_case_group(seed: int, indices: Iterable[int], controllers: Iterable[str]
            for i, p in zip(indices, params)]
     for name in controllers:
         opts = sim.SimOptions(controller=name, inner="px4", divergence_m=judge.DIVERGENCE_M, stop_on_crash=True,
-                              duration_s=duration_s)
+                              duration_s=duration_s, batch_law=batch_law)
         if name in batch.BATCHED["controller"]:
             t0 = time.perf_counter()
             runs = batch.run_batch(scs, opts, config=cfg)

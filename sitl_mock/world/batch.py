@@ -35,6 +35,7 @@ from sitl_mock.world.scenario import Scenario, load_scenario
 from sitl_mock.world.tuned import load_tuned_config
 
 BATCHED = {"controller": ("neural-fxsmc",), "inner": ("px4",)}
+BATCH_LAWS = ("numba", "numpy")  # SimOptions.batch_law: the batched controller's backend (module docstring)
 _REC3 = ("pr", "eud", "S", "eps", "wn")
 _REC1 = ("thr", "thrc", "thrn", "hov", "sat")
 
@@ -67,6 +68,8 @@ def run_compiled(scs, options: SimOptions, config=None, batched: bool = False, p
     ``progress``: a line on stderr every ~2 s (as ``offline.run``)."""
     if not scs:
         return []
+    if options.batch_law not in BATCH_LAWS:
+        raise ValueError(f"batch_law = {options.batch_law!r}: allowed values {list(BATCH_LAWS)}")
     if options.controller not in CONTROLLERS:
         raise ValueError(f"controller = {options.controller!r}: allowed values {list(CONTROLLERS)}")
     if not options.stop_on_divergence and batched:
@@ -96,7 +99,8 @@ def run_compiled(scs, options: SimOptions, config=None, batched: bool = False, p
         if key not in trajs:
             trajs[key] = (from_spec(s.trajectory or {"type": "setpoint"}, tuple(p0[i].tolist()), source=s.source), [])
         trajs[key][1].append(i)
-    ctl = (_Batched if batched else _Each)(K, w, scs, loops, cfg, options, trajs, dt * pos_every)
+    cls = (_BatchedCompiled if options.batch_law == "numba" else _Batched) if batched else _Each
+    ctl = cls(K, w, scs, loops, cfg, options, trajs, dt * pos_every)
     n_rec = w.n_rec
     if not K.segment.signatures:  # numba compiles / loads its cache at the first call: not in wall_s
         warm_up()
@@ -230,6 +234,60 @@ class _Batched(_Controllers):
         rec["S"][row], rec["eps"][row], rec["wn"][row] = d.S, d.eps_hat, d.w_norm
         rec1["thr"][row], rec1["thrc"][row], rec1["thrn"][row] = tg.thrust, tg.thrust_cmd, self.w.F[:, self.K.THR]
         rec1["hov"][row], rec1["sat"][row] = tg.hover_thrust, tg.saturated
+
+
+class _BatchedCompiled(_Batched):
+    """:class:`_Batched` in one compiled call per position step (``law_kernel.step``, a copy of
+    ``PositionCascadeBatch.step`` + :meth:`_Batched.step` checked against them): the state is
+    taken from, and the constants read from, the numpy batch built by :class:`_Batched`."""
+
+    def __init__(self, K, w, scs, loops, cfg, options, trajs, pos_dt):
+        super().__init__(K, w, scs, loops, cfg, options, trajs, pos_dt)
+        from sitl_mock.world import law_kernel as L  # noqa: PLC0415 (numba)
+
+        pos, n = self.pos, self.n
+        sub = pos.subsystem
+        self.L, self.unit = L, pos.thrust_unit
+        self.W = np.ascontiguousarray(sub.w_hat)  # (n, neurons, 3)
+        self.E, self.WN = np.ascontiguousarray(sub.eps_hat), np.ascontiguousarray(sub._w_norm)
+        self.AF, self.VP = np.zeros((n, 3)), np.zeros((n, 3))
+        self.CAT, self.INV = np.ascontiguousarray(sub.rbf._c_aug.T), np.ascontiguousarray(sub.rbf._inv_scale)
+        self.AX = np.ascontiguousarray(np.column_stack([np.ravel(c) for c in sub._c3] + [
+            np.ravel(sub._w_gain3), np.ravel(sub._w_leak3), np.ravel(sub._eps_gain3)]))
+        self.KA = np.zeros(3) if pos._ka is None else np.ascontiguousarray(np.ravel(pos._ka_t))
+        C = self.C = np.zeros(L.NC)
+        C[L.C_DT], C[L.C_INV2H2] = pos_dt, sub.rbf._inv_2h2
+        if sub._accel:
+            C[L.C_ACCEL], C[L.C_HLO], C[L.C_HHI] = 1.0, sub._hover_lo, sub._hover_hi
+        C[L.C_TMIN], C[L.C_TMAX], C[L.C_TANT] = pos._tmin, pos._tmax, pos._tan_tilt
+        C[L.C_FF], C[L.C_NET], C[L.C_NEWTON] = float(pos._ff), float(options.network), float(self.newton)
+        if pos._ka is not None:
+            C[L.C_KAON], C[L.C_KLPF] = 1.0, pos_dt / (pos_dt + pos.accel.tau_s)
+        obs = np.full(n, K.OBS, dtype=np.int64)
+        obs[self.vo_rows] = K.VOP
+        self.obs_col, self.out = obs, np.zeros((n, L.NOUT))
+        self.prev_thr, self.phi = np.zeros(n), np.zeros((n, self.CAT.shape[1]))
+        if not L.step.signatures:  # compile / load numba's cache here, not inside the run's wall time
+            L.warm_up()
+
+    def step(self):
+        K, L, F, S, C, phi = self.K, self.L, self.w.F, self.w.S, self.C, self.phi
+        L.features(F, S, self.obs_col, self.ref_p, self.ref_v, self.INV, self.CAT, C, phi)
+        np.exp(phi, out=phi)  # eq (11): numpy's exp, as the reference's (a live vehicle's exponent is finite and <= ~0)
+        bad = L.step(F, S, self.W, self.E, self.WN, self.AF, self.VP, self.AX, self.KA, C, self.obs_col, self.ref_p,
+                     self.ref_v, self.ref_a, self.ref_yaw, self.max_t, self.thr_fac, self.out, self.tv_thrust,
+                     self.prev_thr, phi)
+        C[L.C_HAVE_PREV] = C[L.C_HAVE_V] = 1.0
+        if bad >= 0:
+            raise ValueError(f"quaternion {F[bad, K.QD:K.QD + 4].tolist()} has no usable norm")
+        self.w.ref_p[:] = self.ref_p
+
+    def record(self, row):
+        L, O, rec, rec1 = self.L, self.out, self.rec, self.rec1
+        rec["pr"][row], rec["eud"][row] = self.ref_p, O[:, L.O_ROLL:L.O_ROLL + 3]
+        rec["S"][row], rec["eps"][row], rec["wn"][row] = O[:, L.O_S:L.O_S + 3], O[:, L.O_EPS:L.O_EPS + 3], O[:, L.O_WN:L.O_WN + 3]
+        rec1["thr"][row], rec1["thrc"][row], rec1["thrn"][row] = O[:, L.O_THR], O[:, L.O_THRC], self.w.F[:, self.K.THR]
+        rec1["hov"][row], rec1["sat"][row] = O[:, L.O_HOV], O[:, L.O_SAT]
 
 
 class _Each(_Controllers):

@@ -168,7 +168,7 @@ def kernel_module():
 
 
 def warm_up() -> float:
-    """Compile (or load from numba's cache) the kernel on a tiny world; returns the seconds it took."""
+    """Compile (or load from numba's cache) the kernel on a tiny world and the batch's compiled controller; returns the seconds it took."""
     t0 = time.perf_counter()
     K = kernel_module()
     from sitl_mock.world.offline import SimOptions  # noqa: PLC0415
@@ -180,4 +180,7 @@ def warm_up() -> float:
     w.F[:, K.QD] = 1.0
     w.advance(-1, 0)
     w.advance(0, 2)
+    from sitl_mock.world import law_kernel  # noqa: PLC0415 (the batch's compiled controller: batch.run_batch)
+
+    law_kernel.warm_up()
     return time.perf_counter() - t0

@@ -75,6 +75,10 @@ class SimOptions:
     # reference); None: "numba" where the kernel covers the case (inner "px4", rigid plant, payloads, wind,
     # sensor, VO: sitl_mock.world.fast.check_compiled), "python" otherwise. SimResult.backend says which ran.
     backend: str | None = None
+    # run_batch's Neural-FxSMC batch on the compiled loop: "numba" (sitl_mock.world.law_kernel, a compiled copy of
+    # PositionCascadeBatch.step, equal to it to rounding: tests/plant/test_batch_law.py) or "numpy" (the reference,
+    # companion.control's PositionCascadeBatch itself). offline.run (one vehicle) always flies its own controller.
+    batch_law: str = "numba"
 
 
 def _thrust_n(thrust: float, config: ControllerConfig, plant) -> float:

@@ -1,0 +1,263 @@
+"""A compiled copy of the batched position cascade, for the offline simulator only (numba).
+
+``step`` is one position step of every live vehicle of a batch: what
+``companion.control.cascade_batch.PositionCascadeBatch.step`` (the reference, numpy, the one the
+daemon's equations are checked against) followed by ``batch._Batched.step``'s bookkeeping does,
+fused per vehicle in one loop: the features of eq (11), the law of eq (15)/(6)/(18) per axis, the
+deviations (feed-forward, acceleration feedback), the Sec III conversion with its limits and the
+anti-windup, the update of eq (19), the quaternion, then the thrust in newtons, the non-finite
+counts and the thrust's total variation written into the kernel's arrays. Every element is the
+reference's operations in its order (``neural_fxsmc.axis_law``, ``cascade.thrust_to_attitude_floats``,
+``quat_zyx_components``, ``accel_feedback.VelocityDerivative``); only the sums over the 70
+neurons (W_hat^T Phi, |W_hat|, the exponent of eq (11)) and libm's transcendental functions may
+differ in the last bits. tests/plant/test_batch_law.py asserts <= 1e-9 against the numpy batch
+on hover_payload and the robustness family (the traces and every metric).
+
+Not imported by companion/control or the daemon (tests/plant/test_kernel.py): the gains, centres
+and limits are read from a ``PositionCascadeBatch`` (``sitl_mock.world.batch_law``), so the
+equations' constants have one source.
+
+Arrays (one row per vehicle): ``W`` (n, neurons, 3) = W_hat (the single path's (neurons, 3) per
+vehicle), ``E`` (n, 3) = eps_hat, ``WN`` (n, 3) = |W_hat| per axis (column norms) of ``W``,
+``AF`` (n, 3) the filtered acceleration a_f and ``VP`` (n, 3) the previous velocity;
+``CA`` (neurons, 11) ``RBFN._c_aug``; ``AX`` (3, 14) per axis ``(k1, k2, r1, r2, m, alpha,
+beta, -Lambda, r2 K2, r2 - 1, xi_floor, 1/rho1, varsigma/rho1, 1/rho2)``, ``KA`` (3,) K_a,
+``INV`` (9,) the input scales' inverses; ``C`` the scalars at the ``C_*`` indices;
+``OUT`` (n, NOUT): what the records read (the values *used* in the step, before its update).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sitl_mock.world.kernel import DONE, NFIN, QD, THR
+from sitl_mock.world.kernel_jit import njit, njit_inline
+
+G_M_S2 = 9.80665  # companion.control.neural_fxsmc.G_M_S2 (tests/plant/test_batch_law.py checks it is the same)
+# C: scalars
+(C_DT, C_INV2H2, C_HLO, C_HHI, C_TMIN, C_TMAX, C_TANT, C_KLPF, C_ACCEL, C_FF, C_KAON, C_NET, C_NEWTON,
+ C_HAVE_PREV, C_HAVE_V) = range(15)
+NC = 15
+# OUT columns: roll_d, pitch_d, yaw_d, S (3), eps_hat (3), |W_hat| (3), thrust, thrust_cmd, hover_thrust, saturated
+O_ROLL, O_PITCH, O_YAW, O_S, O_EPS, O_WN, O_THR, O_THRC, O_HOV, O_SAT = 0, 1, 2, 3, 6, 9, 12, 13, 14, 15
+NOUT = 16
+
+
+@njit_inline
+def _nan_max(a, b):
+    """``np.maximum(a, b)``: NaN if either is NaN."""
+    if a != a or b != b:
+        return a + b
+    return a if a >= b else b
+
+
+@njit_inline
+def _nan_min(a, b):
+    """``np.minimum(a, b)``: NaN if either is NaN."""
+    if a != a or b != b:
+        return a + b
+    return a if a <= b else b
+
+
+@njit_inline
+def _sign(x):
+    """``np.sign``: -1, 0, 1, NaN for NaN."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x  # 0.0 (or -0.0: np.sign(-0.0) = 0.0, and k4 * |S|**chi * -0.0 enters u as a zero) or NaN
+
+
+@njit_inline
+def _axis(e, e_dot, k4, eps, m_hat, AX, a):
+    """``neural_fxsmc.axis_law`` of axis ``a``: ``(u, S, xi)`` (chi is not recorded)."""
+    a_edot = abs(e_dot)
+    s = e + AX[a, 0] * math.copysign(abs(e) ** AX[a, 2], e) + AX[a, 1] * math.copysign(a_edot ** AX[a, 3], e_dot)  # eq (15)
+    a_s = abs(s)
+    beta = AX[a, 6]
+    chi = AX[a, 4] * math.tanh(AX[a, 5] ** math.tanh(beta * a_s - beta) * (a_s * a_s))  # eq (6) form
+    u = (m_hat * AX[a, 7]) * s - k4 * a_s**chi * _sign(s) - eps  # eq (18); sign(0) = 0 (0**0 = 1)
+    xi = _nan_max(AX[a, 8] * a_edot ** AX[a, 9], AX[a, 10])  # diag(Xi) of eq (19), floored (xi_floor)
+    return u, s, xi
+
+
+@njit
+def features(F, S, OBSC, RP, RV, INV, CAT, C, Z):
+    """The exponent of eq (11) for every live vehicle into ``Z`` (n, neurons): the network input
+    ``kappa = [e, e_dot, p_d]`` (Sec IV) normalised by ``tanh(kappa / scale)`` (rbfn.py), then
+    ``[C / h^2 | -|c|^2 / (2 h^2) | -1] . [kn, 1, |kn|^2 / (2 h^2)]`` (``RBFN.features_of``'s
+    augmented row; ``CAT`` its transpose (11, neurons), so the loop over the neurons is one vector
+    loop). The caller takes ``np.exp(Z)`` (numpy's vector exp: the reference's) for :func:`step`."""
+    n, nn = F.shape[0], CAT.shape[1]
+    inv2h2 = C[C_INV2H2]
+    kn = np.empty(11)
+    r0 = r1 = r2 = math.nan  # the last reference and its normalised inputs: vehicles flying one mission share them
+    t6 = t7 = t8 = 0.0
+    for i in range(n):
+        if S[i, DONE] != 0:
+            for j in range(nn):  # a stopped vehicle: exp(0), not the exp of its last features again
+                Z[i, j] = 0.0
+            continue
+        o = OBSC[i]
+        kn[0], kn[1], kn[2] = F[i, o] - RP[i, 0], F[i, o + 1] - RP[i, 1], F[i, o + 2] - RP[i, 2]
+        kn[3], kn[4], kn[5] = F[i, o + 3] - RV[i, 0], F[i, o + 4] - RV[i, 1], F[i, o + 5] - RV[i, 2]
+        if not (RP[i, 0] == r0 and RP[i, 1] == r1 and RP[i, 2] == r2):
+            r0, r1, r2 = RP[i, 0], RP[i, 1], RP[i, 2]
+            t6, t7, t8 = math.tanh(r0 * INV[6]), math.tanh(r1 * INV[7]), math.tanh(r2 * INV[8])
+        kk = 0.0
+        for d in range(6):
+            x = math.tanh(kn[d] * INV[d])
+            kn[d] = x
+            kk += x * x  # |kn|^2
+        kn[6], kn[7], kn[8] = t6, t7, t8
+        kk += t6 * t6
+        kk += t7 * t7
+        kk += t8 * t8
+        kn[9], kn[10] = 1.0, kk * inv2h2
+        for j in range(nn):
+            Z[i, j] = CAT[0, j] * kn[0]
+        for d in range(1, 11):
+            for j in range(nn):
+                Z[i, j] += CAT[d, j] * kn[d]
+
+
+@njit
+def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RP, RV, RA, YAW, MAXT, TFAC, OUT, TV, PREV, PHI):
+    """One position step of every vehicle with ``S[i, DONE] == 0`` (module docstring). Reads the
+    observed position / velocity at ``F[i, OBSC[i]:OBSC[i] + 6]`` (ENU, m, m/s), the reference
+    ``RP``, ``RV``, ``RA`` (n, 3) (m, m/s, m/s^2) and ``YAW`` (n,) (rad); writes ``F[i, THR]`` (N)
+    and ``F[i, QD:QD + 4]`` (q_enu_flu_d, w >= 0), the state arrays, ``OUT``, ``TV`` (the
+    thrust's total variation) and ``PREV`` (the last thrust). Returns the first live vehicle whose
+    quaternion is not usable, or -1. ``PHI`` (n, neurons): the features of eq (11) of this step
+    (:func:`features`, then ``np.exp``)."""
+    n, nn = F.shape[0], PHI.shape[1]
+    dt, accel = C[C_DT], C[C_ACCEL] != 0.0
+    have_prev, network = C[C_HAVE_PREV] != 0.0, C[C_NET] != 0.0
+    bad_q = -1
+    last_yaw, sy, cy, syh, cyh = math.nan, 0.0, 1.0, 0.0, 1.0
+    for i in range(n):
+        if S[i, DONE] != 0:
+            continue
+        o = OBSC[i]
+        e0, e1, e2 = F[i, o] - RP[i, 0], F[i, o + 1] - RP[i, 1], F[i, o + 2] - RP[i, 2]
+        vx, vy, vz = F[i, o + 3], F[i, o + 4], F[i, o + 5]
+        d0, d1, d2 = vx - RV[i, 0], vy - RV[i, 1], vz - RV[i, 2]
+        w0 = w1 = w2 = 0.0
+        for j in range(nn):  # W_hat^T Phi (Phi = PHI[i]: eq (11), features() then exp)
+            p = PHI[i, j]
+            w0 += W[i, j, 0] * p
+            w1 += W[i, j, 1] * p
+            w2 += W[i, j, 2] * p
+        eps0, eps1, eps2 = E[i, 0], E[i, 1], E[i, 2]
+        # m_hat = clamp(-eps_hat_z, hover range) / g (gain_unit: acceleration), else 1 (neural_fxsmc docstring)
+        m_hat = _nan_min(_nan_max(-eps2, C[C_HLO]), C[C_HHI]) / G_M_S2 if accel else 1.0
+        u0, s0, x0 = _axis(e0, d0, abs(w0), eps0, m_hat, AX, 0)  # k4 = |W_hat^T Phi| (eq 18)
+        u1, s1, x1 = _axis(e1, d1, abs(w1), eps1, m_hat, AX, 1)
+        u2, s2, x2 = _axis(e2, d2, abs(w2), eps2, m_hat, AX, 2)
+        finite = math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)
+        OUT[i, O_S], OUT[i, O_S + 1], OUT[i, O_S + 2] = s0, s1, s2
+        OUT[i, O_EPS], OUT[i, O_EPS + 1], OUT[i, O_EPS + 2] = eps0, eps1, eps2
+        OUT[i, O_WN], OUT[i, O_WN + 1], OUT[i, O_WN + 2] = WN[i, 0], WN[i, 1], WN[i, 2]
+        OUT[i, O_HOV] = -eps2
+        if C[C_FF] != 0.0:  # deviation: feed-forward + m_hat a_ref
+            u0, u1, u2 = u0 + m_hat * RA[i, 0], u1 + m_hat * RA[i, 1], u2 + m_hat * RA[i, 2]
+        if C[C_KAON] != 0.0:  # deviation: acceleration feedback - m_hat K_a a_f (VelocityDerivative, batch rows)
+            if C[C_HAVE_V] != 0.0:
+                k = C[C_KLPF]
+                AF[i, 0] = AF[i, 0] + k * ((vx - VP[i, 0]) / dt - AF[i, 0])
+                AF[i, 1] = AF[i, 1] + k * ((vy - VP[i, 1]) / dt - AF[i, 1])
+                AF[i, 2] = AF[i, 2] + k * ((vz - VP[i, 2]) / dt - AF[i, 2])
+            VP[i, 0], VP[i, 1], VP[i, 2] = vx, vy, vz
+            u0 = u0 - (m_hat * KA[0]) * AF[i, 0]
+            u1 = u1 - (m_hat * KA[1]) * AF[i, 1]
+            u2 = u2 - (m_hat * KA[2]) * AF[i, 2]
+        # Sec III conversion with limits (cascade.thrust_to_attitude_floats, NaN as numpy's)
+        h = math.hypot(u0, u1)
+        thrust_cmd = math.sqrt(h * h + u2 * u2)
+        uz_l = _nan_max(u2, 0.0)
+        h_max = uz_l * C[C_TANT]
+        tilt_sat = h > h_max
+        if tilt_sat:  # shrink the horizontal part to the tilt limit
+            f = h_max / h
+            u0, u1, h = u0 * f, u1 * f, h_max
+        u1n = math.sqrt(h * h + uz_l * uz_l)  # u1 = |u_p|
+        thrust = _nan_min(_nan_max(u1n, C[C_TMIN]), C[C_TMAX])
+        t_sat = thrust != u1n or u2 < 0.0  # a downward command too
+        yaw = YAW[i]
+        if yaw != last_yaw:  # the same heading for every vehicle of one mission: its sines once
+            last_yaw = yaw
+            sy, cy, syh, cyh = math.sin(yaw), math.cos(yaw), math.sin(yaw * 0.5), math.cos(yaw * 0.5)
+        if u1n > 0.0:
+            roll = math.asin(_nan_max(-1.0, _nan_min(1.0, (u0 * sy - u1 * cy) / u1n)))  # Sec III roll_d
+            pitch = math.atan2(u0 * cy + u1 * sy, uz_l)  # Sec III pitch_d
+        else:
+            roll = pitch = 0.0 * thrust
+        if finite:  # eq (19), explicit Euler; anti-windup: thrust clamped -> no axis, tilt limited -> not x, y
+            g01 = 0.0 if (t_sat or tilt_sat) else dt
+            g2 = 0.0 if t_sat else dt
+            sx0, sx1, sx2 = s0 * x0, s1 * x1, s2 * x2  # S^T Xi (Xi diagonal)
+            if accel:  # the learning gains in m/s^2 units -> output unit (the leak is a rate: unscaled)
+                sx0, sx1, sx2 = sx0 * m_hat, sx1 * m_hat, sx2 * m_hat
+            if network:
+                c0, c1, c2 = (g01 * AX[0, 11]) * sx0, (g01 * AX[1, 11]) * sx1, (g2 * AX[2, 11]) * sx2
+                k0, k1, k2 = 1.0 - g01 * AX[0, 12], 1.0 - g01 * AX[1, 12], 1.0 - g2 * AX[2, 12]
+                n0 = n1 = n2 = 0.0
+                for j in range(nn):  # W_hat (1 - dt varsigma / rho1) + (dt / rho1) Phi S^T Xi
+                    p = PHI[i, j]
+                    a0 = W[i, j, 0] * k0 + c0 * p
+                    a1 = W[i, j, 1] * k1 + c1 * p
+                    a2 = W[i, j, 2] * k2 + c2 * p
+                    W[i, j, 0], W[i, j, 1], W[i, j, 2] = a0, a1, a2
+                    n0 += a0 * a0
+                    n1 += a1 * a1
+                    n2 += a2 * a2
+                WN[i, 0], WN[i, 1], WN[i, 2] = math.sqrt(n0), math.sqrt(n1), math.sqrt(n2)
+            E[i, 0] = eps0 + (g01 * AX[0, 13]) * sx0  # eq (19): eps_hat
+            E[i, 1] = eps1 + (g01 * AX[1, 13]) * sx1
+            E[i, 2] = eps2 + (g2 * AX[2, 13]) * sx2
+        # the quaternion of (roll_d, pitch_d, yaw_d), intrinsic Z-Y-X, w >= 0 (cascade.quat_zyx_components)
+        hr, hp = roll * 0.5, pitch * 0.5
+        cr, cp, sr, sp = math.cos(hr), math.cos(hp), math.sin(hr), math.sin(hp)
+        crcp, srsp, srcp, crsp = cr * cp, sr * sp, sr * cp, cr * sp
+        q0, q1, q2, q3 = crcp * cyh + srsp * syh, srcp * cyh - crsp * syh, crsp * cyh + srcp * syh, crcp * syh - srsp * cyh
+        if q0 < 0.0:
+            q0, q1, q2, q3 = -q0, -q1, -q2, -q3
+        if not math.isfinite(q0 + q1 + q2 + q3):
+            qn = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+            if not (math.isfinite(qn) and qn >= 1e-12) and bad_q < 0:
+                bad_q = i
+        # the driver's part (batch._Batched.step): thrust in newtons, non-finite counts, total variation
+        if C[C_NEWTON] != 0.0:
+            th_n = thrust
+        else:  # airframe.thrust_n_from_norm (PX4's THR_MDL_FAC curve), u clamped to [0, 1]
+            uu = _nan_min(1.0, _nan_max(0.0, thrust))
+            th_n = MAXT[i] * ((1.0 - TFAC[i]) * uu + TFAC[i] * uu * uu)
+        if not math.isfinite(th_n):
+            S[i, NFIN] += 1
+            th_n = 0.0
+        if have_prev:
+            TV[i] += abs(thrust - PREV[i])
+        PREV[i] = thrust
+        F[i, THR] = th_n
+        F[i, QD], F[i, QD + 1], F[i, QD + 2], F[i, QD + 3] = q0, q1, q2, q3
+        OUT[i, O_ROLL], OUT[i, O_PITCH], OUT[i, O_YAW] = roll, pitch, yaw
+        OUT[i, O_THR], OUT[i, O_THRC] = thrust, thrust_cmd
+        OUT[i, O_SAT] = 1.0 if (t_sat or tilt_sat) else 0.0
+    return bad_q
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) :func:`features` and :func:`step` with the batch driver's argument types on
+    one vehicle that is done (nothing is computed)."""
+    from sitl_mock.world.kernel import ATT, NF  # noqa: PLC0415
+
+    f = lambda *shape: np.zeros(shape)  # noqa: E731
+    S = np.zeros((1, ATT + 1), dtype=np.int64)
+    S[0, DONE] = 1
+    obs = np.zeros(1, dtype=np.int64)
+    features(f(1, NF), S, obs, f(1, 3), f(1, 3), f(9), f(11, 70), f(NC), f(1, 70))
+    step(f(1, NF), S, f(1, 70, 3), f(1, 3), f(1, 3), f(1, 3), f(1, 3), f(3, 14), f(3), f(NC),
+         obs, f(1, 3), f(1, 3), f(1, 3), f(1), f(1), f(1), f(1, NOUT), f(1), f(1), f(1, 70))

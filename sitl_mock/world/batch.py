@@ -121,8 +121,7 @@ def run_compiled(scs, options: SimOptions, config=None, batched: bool = False, p
             w.advance(k, k)
             break
         k_next = min((k // pos_every + 1) * pos_every, (k // rec_every + 1) * rec_every, n_steps)
-        w.advance(k, k_next)
-        if ctl.all_done():
+        if w.advance(k, k_next) == 0 or ctl.all_done():
             break
         k = k_next
         if progress and time.perf_counter() - last_progress > 2.0:
@@ -163,7 +162,7 @@ class _Controllers:
         self.unit = None
 
     def all_done(self) -> bool:
-        return bool(self.w.S[:, self.K.DONE].all())
+        return False  # the kernel's live count (World.advance) says when every vehicle is done
 
 
 class _Batched(_Controllers):

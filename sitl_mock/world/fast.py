@@ -151,12 +151,13 @@ class World:
                             int(options.stop_on_crash)], dtype=np.int64)
         self.ref_p = np.zeros((n, 3))
 
-    def advance(self, k0: int, k1: int) -> None:
-        """``kernel.segment`` from grid step ``k0`` to ``k1`` (blocks of random numbers refilled first)."""
+    def advance(self, k0: int, k1: int) -> int:
+        """``kernel.segment`` from grid step ``k0`` to ``k1`` (blocks of random numbers refilled first);
+        returns the number of vehicles still live."""
         K = self.K
         self.vo_noise.refill(self.S[:, K.VOI], self.margin + k1 - k0)
         self.sensor_noise.refill(self.S[:, K.SNI], self.margin + k1 - k0)
-        K.segment(self.F, self.S, self.P, self.PL, self.GT, self.VOQ, self.vo_noise.buf, self.SH, self.sensor_noise.buf,
+        return K.segment(self.F, self.S, self.P, self.PL, self.GT, self.VOQ, self.vo_noise.buf, self.SH, self.sensor_noise.buf,
                   self.REC, self.ref_p, self.CF, self.CI, k0, k1)
 
 

@@ -272,8 +272,10 @@ def _post(F, S, P, PL, GT, REC, ref_p, CF, CI, i, k):
 
 @njit
 def segment(F, S, P, PL, GT, VOQ, VONZ, SH, SNZ, REC, ref_p, CF, CI, k0, k1):
-    """Advance every live vehicle from grid step ``k0`` to ``k1`` (module docstring)."""
+    """Advance every live vehicle from grid step ``k0`` to ``k1`` (module docstring); returns how
+    many are still live."""
     dt = CF[C_DT]
+    live = 0
     for i in range(F.shape[0]):
         if S[i, DONE]:
             continue
@@ -297,4 +299,5 @@ def segment(F, S, P, PL, GT, VOQ, VONZ, SH, SNZ, REC, ref_p, CF, CI, k0, k1):
                 F[i, VOP + j] = VOQ[i, h, 1 + j]
             S[i, VOH] += 1
             S[i, VOC] -= 1
-
+        live += 1
+    return live

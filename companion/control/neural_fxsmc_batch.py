@@ -94,7 +94,21 @@ class NeuralFxSMCBatch(NeuralFxSMC):
         """``axis_law`` (neural_fxsmc) of every axis and vehicle, (3, N) each: the same operations
         on every element, in the same order, the e and e_dot rows of ``kappa`` taken together
         where the law treats them alike (fewer numpy calls)."""
-        _, _, _, _, m, alpha, beta, neg_lam, r2k2, r2m1, xi_floor = self._c3
+        s, chi, sw, xi = self.surface_terms(kappa)
+        np.multiply(k4, sw, out=sw)
+        sw *= np.sign(s)  # |W^T Phi| |S|^chi sign(S); sign(0) = 0 (0**0 = 1)
+        u = (m_hat * self._c3[7]) * s  # -Lambda S (m_hat: the gain scale)
+        u -= sw
+        u -= self._eps_t  # eq (18)/(21)
+        return u, s, chi, xi
+
+    def surface_terms(self, kappa: np.ndarray):
+        """The parts of ``axis_law`` that need neither W_hat nor eps_hat, for every axis and
+        vehicle from ``kappa`` (9, N) (its e and e_dot rows): ``(S, chi, |S|**chi, xi)``, (3, N)
+        each (eq (15)/(20), the exponent of eq (6), the power of eq (18), diag(Xi) of eq (19)
+        floored). :meth:`_law` completes eq (18); so does the batch simulator's compiled copy
+        (sitl_mock.world.law_kernel), which takes these from here."""
+        _, _, _, _, m, alpha, beta, _, r2k2, r2m1, xi_floor = self._c3
         ed6 = kappa[:6]  # e, e_dot
         a6 = np.abs(ed6)
         sg = np.copysign(a6**self._r12, ed6)  # sig^r1(e), sig^r2(e_dot)
@@ -109,16 +123,10 @@ class NeuralFxSMCBatch(NeuralFxSMC):
         x *= a_s * a_s
         np.tanh(x, out=x)
         chi = m * x  # eq (6) form: m tanh(alpha^tanh(beta (|S| - 1)) |S|^2)
-        sw = a_s**chi
-        np.multiply(k4, sw, out=sw)
-        sw *= np.sign(s)  # |W^T Phi| |S|^chi sign(S); sign(0) = 0 (0**0 = 1)
-        u = (m_hat * neg_lam) * s
-        u -= sw
-        u -= self._eps_t  # eq (18)/(21)
         xi = a6[3:] ** r2m1
         np.multiply(r2k2, xi, out=xi)
         np.maximum(xi, xi_floor, out=xi)  # diag(Xi) of the update law, eq (19)/(22), floored
-        return u, s, chi, xi
+        return s, chi, a_s**chi, xi
 
     def adapt(self, out: NeuralFxSMCOutput, dt_s: float, hold=None) -> None:
         """``NeuralFxSMC.adapt`` of every vehicle; ``hold`` (N, 3) bool or None."""

@@ -250,12 +250,11 @@ class _BatchedCompiled(_Batched):
         self.W = np.ascontiguousarray(sub.w_hat)  # (n, neurons, 3)
         self.E, self.WN = np.ascontiguousarray(sub.eps_hat), np.ascontiguousarray(sub._w_norm)
         self.AF, self.VP = np.zeros((n, 3)), np.zeros((n, 3))
-        self.CAT, self.INV = np.ascontiguousarray(sub.rbf._c_aug.T), np.ascontiguousarray(sub.rbf._inv_scale)
         self.AX = np.ascontiguousarray(np.column_stack([np.ravel(c) for c in sub._c3] + [
             np.ravel(sub._w_gain3), np.ravel(sub._w_leak3), np.ravel(sub._eps_gain3)]))
         self.KA = np.zeros(3) if pos._ka is None else np.ascontiguousarray(np.ravel(pos._ka_t))
         C = self.C = np.zeros(L.NC)
-        C[L.C_DT], C[L.C_INV2H2] = pos_dt, sub.rbf._inv_2h2
+        C[L.C_DT] = pos_dt
         if sub._accel:
             C[L.C_ACCEL], C[L.C_HLO], C[L.C_HHI] = 1.0, sub._hover_lo, sub._hover_hi
         C[L.C_TMIN], C[L.C_TMAX], C[L.C_TANT] = pos._tmin, pos._tmax, pos._tan_tilt
@@ -265,17 +264,18 @@ class _BatchedCompiled(_Batched):
         obs = np.full(n, K.OBS, dtype=np.int64)
         obs[self.vo_rows] = K.VOP
         self.obs_col, self.out = obs, np.zeros((n, L.NOUT))
-        self.prev_thr, self.phi = np.zeros(n), np.zeros((n, self.CAT.shape[1]))
+        self.prev_thr, self.kappa = np.zeros(n), np.zeros((9, n))
         if not L.step.signatures:  # compile / load numba's cache here, not inside the run's wall time
             L.warm_up()
 
     def step(self):
-        K, L, F, S, C, phi = self.K, self.L, self.w.F, self.w.S, self.C, self.phi
-        L.features(F, S, self.obs_col, self.ref_p, self.ref_v, self.INV, self.CAT, C, phi)
-        np.exp(phi, out=phi)  # eq (11): numpy's exp, as the reference's (a live vehicle's exponent is finite and <= ~0)
-        bad = L.step(F, S, self.W, self.E, self.WN, self.AF, self.VP, self.AX, self.KA, C, self.obs_col, self.ref_p,
-                     self.ref_v, self.ref_a, self.ref_yaw, self.max_t, self.thr_fac, self.out, self.tv_thrust,
-                     self.prev_thr, phi)
+        K, L, F, S, C, kappa, sub = self.K, self.L, self.w.F, self.w.S, self.C, self.kappa, self.pos.subsystem
+        L.inputs(F, S, self.obs_col, self.ref_p, self.ref_v, kappa)  # [e, e_dot, p_d] (9, n)
+        with np.errstate(all="ignore"):  # companion/control's numpy for what needs neither W_hat nor eps_hat:
+            phi = sub.rbf.features_t(kappa)  # eq (11), (neurons, n)
+            s, _, swp, xi = sub.surface_terms(kappa)  # S (eq 15), |S|**chi (eq 6, 18), diag(Xi) (eq 19)
+        bad = L.step(F, S, self.W, self.E, self.WN, self.AF, self.VP, self.AX, self.KA, C, self.obs_col, self.ref_a,
+                     self.ref_yaw, self.max_t, self.thr_fac, self.out, self.tv_thrust, self.prev_thr, phi, s, swp, xi)
         C[L.C_HAVE_PREV] = C[L.C_HAVE_V] = 1.0
         if bad >= 0:
             raise ValueError(f"quaternion {F[bad, K.QD:K.QD + 4].tolist()} has no usable norm")

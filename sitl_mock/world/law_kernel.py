@@ -37,9 +37,9 @@ from sitl_mock.world.kernel_jit import njit, njit_inline
 
 G_M_S2 = 9.80665  # companion.control.neural_fxsmc.G_M_S2 (tests/plant/test_batch_law.py checks it is the same)
 # C: scalars
-(C_DT, C_INV2H2, C_HLO, C_HHI, C_TMIN, C_TMAX, C_TANT, C_KLPF, C_ACCEL, C_FF, C_KAON, C_NET, C_NEWTON,
- C_HAVE_PREV, C_HAVE_V) = range(15)
-NC = 15
+(C_DT, C_HLO, C_HHI, C_TMIN, C_TMAX, C_TANT, C_KLPF, C_ACCEL, C_FF, C_KAON, C_NET, C_NEWTON,
+ C_HAVE_PREV, C_HAVE_V) = range(14)
+NC = 14
 # OUT columns: roll_d, pitch_d, yaw_d, S (3), eps_hat (3), |W_hat| (3), thrust, thrust_cmd, hover_thrust, saturated
 O_ROLL, O_PITCH, O_YAW, O_S, O_EPS, O_WN, O_THR, O_THRC, O_HOV, O_SAT = 0, 1, 2, 3, 6, 9, 12, 13, 14, 15
 NOUT = 16
@@ -72,68 +72,42 @@ def _sign(x):
 
 
 @njit_inline
-def _axis(e, e_dot, k4, eps, m_hat, AX, a):
-    """``neural_fxsmc.axis_law`` of axis ``a``: ``(u, S, xi)`` (chi is not recorded)."""
-    a_edot = abs(e_dot)
-    s = e + AX[a, 0] * math.copysign(abs(e) ** AX[a, 2], e) + AX[a, 1] * math.copysign(a_edot ** AX[a, 3], e_dot)  # eq (15)
-    a_s = abs(s)
-    beta = AX[a, 6]
-    chi = AX[a, 4] * math.tanh(AX[a, 5] ** math.tanh(beta * a_s - beta) * (a_s * a_s))  # eq (6) form
-    u = (m_hat * AX[a, 7]) * s - k4 * a_s**chi * _sign(s) - eps  # eq (18); sign(0) = 0 (0**0 = 1)
-    xi = _nan_max(AX[a, 8] * a_edot ** AX[a, 9], AX[a, 10])  # diag(Xi) of eq (19), floored (xi_floor)
-    return u, s, xi
+def _u(s, swp, k4, eps, m_hat, neg_lam):
+    """eq (18) of one axis from ``NeuralFxSMCBatch.surface_terms``' ``S`` and ``|S|**chi``, as
+    ``NeuralFxSMCBatch._law``: ``(m_hat (-Lambda)) S - (k4 |S|**chi) sign(S) - eps_hat``."""
+    return (m_hat * neg_lam) * s - k4 * swp * _sign(s) - eps
 
 
 @njit
-def features(F, S, OBSC, RP, RV, INV, CAT, C, Z):
-    """The exponent of eq (11) for every live vehicle into ``Z`` (n, neurons): the network input
-    ``kappa = [e, e_dot, p_d]`` (Sec IV) normalised by ``tanh(kappa / scale)`` (rbfn.py), then
-    ``[C / h^2 | -|c|^2 / (2 h^2) | -1] . [kn, 1, |kn|^2 / (2 h^2)]`` (``RBFN.features_of``'s
-    augmented row; ``CAT`` its transpose (11, neurons), so the loop over the neurons is one vector
-    loop). The caller takes ``np.exp(Z)`` (numpy's vector exp: the reference's) for :func:`step`."""
-    n, nn = F.shape[0], CAT.shape[1]
-    inv2h2 = C[C_INV2H2]
-    kn = np.empty(11)
-    r0 = r1 = r2 = math.nan  # the last reference and its normalised inputs: vehicles flying one mission share them
-    t6 = t7 = t8 = 0.0
-    for i in range(n):
+def inputs(F, S, OBSC, RP, RV, KAPPA):
+    """The network input ``kappa = [e, e_dot, p_d]`` (Sec IV; ``e = p - p_d``, ``e_dot = v - v_d``,
+    ENU) of every vehicle into ``KAPPA`` (9, n), axis-major as ``NeuralFxSMCBatch.evaluate_t``
+    builds it, from the observed state at ``F[i, OBSC[i]:OBSC[i] + 6]``; a stopped vehicle's
+    column 0 (its state may be non-finite: no numpy warnings, its outputs are not used)."""
+    for i in range(F.shape[0]):
         if S[i, DONE] != 0:
-            for j in range(nn):  # a stopped vehicle: exp(0), not the exp of its last features again
-                Z[i, j] = 0.0
+            for d in range(9):
+                KAPPA[d, i] = 0.0
             continue
         o = OBSC[i]
-        kn[0], kn[1], kn[2] = F[i, o] - RP[i, 0], F[i, o + 1] - RP[i, 1], F[i, o + 2] - RP[i, 2]
-        kn[3], kn[4], kn[5] = F[i, o + 3] - RV[i, 0], F[i, o + 4] - RV[i, 1], F[i, o + 5] - RV[i, 2]
-        if not (RP[i, 0] == r0 and RP[i, 1] == r1 and RP[i, 2] == r2):
-            r0, r1, r2 = RP[i, 0], RP[i, 1], RP[i, 2]
-            t6, t7, t8 = math.tanh(r0 * INV[6]), math.tanh(r1 * INV[7]), math.tanh(r2 * INV[8])
-        kk = 0.0
-        for d in range(6):
-            x = math.tanh(kn[d] * INV[d])
-            kn[d] = x
-            kk += x * x  # |kn|^2
-        kn[6], kn[7], kn[8] = t6, t7, t8
-        kk += t6 * t6
-        kk += t7 * t7
-        kk += t8 * t8
-        kn[9], kn[10] = 1.0, kk * inv2h2
-        for j in range(nn):
-            Z[i, j] = CAT[0, j] * kn[0]
-        for d in range(1, 11):
-            for j in range(nn):
-                Z[i, j] += CAT[d, j] * kn[d]
+        for d in range(3):
+            KAPPA[d, i] = F[i, o + d] - RP[i, d]
+            KAPPA[3 + d, i] = F[i, o + 3 + d] - RV[i, d]
+            KAPPA[6 + d, i] = RP[i, d]
 
 
 @njit
-def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RP, RV, RA, YAW, MAXT, TFAC, OUT, TV, PREV, PHI):
-    """One position step of every vehicle with ``S[i, DONE] == 0`` (module docstring). Reads the
-    observed position / velocity at ``F[i, OBSC[i]:OBSC[i] + 6]`` (ENU, m, m/s), the reference
-    ``RP``, ``RV``, ``RA`` (n, 3) (m, m/s, m/s^2) and ``YAW`` (n,) (rad); writes ``F[i, THR]`` (N)
-    and ``F[i, QD:QD + 4]`` (q_enu_flu_d, w >= 0), the state arrays, ``OUT``, ``TV`` (the
-    thrust's total variation) and ``PREV`` (the last thrust). Returns the first live vehicle whose
-    quaternion is not usable, or -1. ``PHI`` (n, neurons): the features of eq (11) of this step
-    (:func:`features`, then ``np.exp``)."""
-    n, nn = F.shape[0], PHI.shape[1]
+def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RA, YAW, MAXT, TFAC, OUT, TV, PREV, PHI, SS, SWP, XI):
+    """One position step of every vehicle with ``S[i, DONE] == 0`` (module docstring), after
+    companion/control's numpy batch computed what needs neither W_hat nor eps_hat: ``PHI``
+    (neurons, n) the features of eq (11) (``RBFN.features_t``), ``SS``, ``SWP``, ``XI`` (3, n)
+    S, |S|**chi and diag(Xi) (``NeuralFxSMCBatch.surface_terms``). Reads the observed velocity
+    at ``F[i, OBSC[i] + 3:OBSC[i] + 6]`` (ENU, m/s; the acceleration feedback), ``RA`` (n, 3) the
+    reference's acceleration (m/s^2), ``YAW`` (n,) (rad); writes ``F[i, THR]`` (N) and
+    ``F[i, QD:QD + 4]`` (q_enu_flu_d, w >= 0), the state arrays, ``OUT``, ``TV`` (the thrust's
+    total variation) and ``PREV`` (the last thrust). Returns the first live vehicle whose
+    quaternion is not usable, or -1."""
+    n, nn = F.shape[0], PHI.shape[0]
     dt, accel = C[C_DT], C[C_ACCEL] != 0.0
     have_prev, network = C[C_HAVE_PREV] != 0.0, C[C_NET] != 0.0
     bad_q = -1
@@ -142,21 +116,20 @@ def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RP, RV, RA, YAW, MAXT, TFAC, O
         if S[i, DONE] != 0:
             continue
         o = OBSC[i]
-        e0, e1, e2 = F[i, o] - RP[i, 0], F[i, o + 1] - RP[i, 1], F[i, o + 2] - RP[i, 2]
         vx, vy, vz = F[i, o + 3], F[i, o + 4], F[i, o + 5]
-        d0, d1, d2 = vx - RV[i, 0], vy - RV[i, 1], vz - RV[i, 2]
         w0 = w1 = w2 = 0.0
-        for j in range(nn):  # W_hat^T Phi (Phi = PHI[i]: eq (11), features() then exp)
-            p = PHI[i, j]
+        for j in range(nn):  # W_hat^T Phi (Phi: eq (11))
+            p = PHI[j, i]
             w0 += W[i, j, 0] * p
             w1 += W[i, j, 1] * p
             w2 += W[i, j, 2] * p
         eps0, eps1, eps2 = E[i, 0], E[i, 1], E[i, 2]
         # m_hat = clamp(-eps_hat_z, hover range) / g (gain_unit: acceleration), else 1 (neural_fxsmc docstring)
         m_hat = _nan_min(_nan_max(-eps2, C[C_HLO]), C[C_HHI]) / G_M_S2 if accel else 1.0
-        u0, s0, x0 = _axis(e0, d0, abs(w0), eps0, m_hat, AX, 0)  # k4 = |W_hat^T Phi| (eq 18)
-        u1, s1, x1 = _axis(e1, d1, abs(w1), eps1, m_hat, AX, 1)
-        u2, s2, x2 = _axis(e2, d2, abs(w2), eps2, m_hat, AX, 2)
+        s0, s1, s2, x0, x1, x2 = SS[0, i], SS[1, i], SS[2, i], XI[0, i], XI[1, i], XI[2, i]
+        u0 = _u(s0, SWP[0, i], abs(w0), eps0, m_hat, AX[0, 7])  # k4 = |W_hat^T Phi| (eq 18)
+        u1 = _u(s1, SWP[1, i], abs(w1), eps1, m_hat, AX[1, 7])
+        u2 = _u(s2, SWP[2, i], abs(w2), eps2, m_hat, AX[2, 7])
         finite = math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)
         OUT[i, O_S], OUT[i, O_S + 1], OUT[i, O_S + 2] = s0, s1, s2
         OUT[i, O_EPS], OUT[i, O_EPS + 1], OUT[i, O_EPS + 2] = eps0, eps1, eps2
@@ -206,7 +179,7 @@ def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RP, RV, RA, YAW, MAXT, TFAC, O
                 k0, k1, k2 = 1.0 - g01 * AX[0, 12], 1.0 - g01 * AX[1, 12], 1.0 - g2 * AX[2, 12]
                 n0 = n1 = n2 = 0.0
                 for j in range(nn):  # W_hat (1 - dt varsigma / rho1) + (dt / rho1) Phi S^T Xi
-                    p = PHI[i, j]
+                    p = PHI[j, i]
                     a0 = W[i, j, 0] * k0 + c0 * p
                     a1 = W[i, j, 1] * k1 + c1 * p
                     a2 = W[i, j, 2] * k2 + c2 * p
@@ -250,14 +223,14 @@ def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RP, RV, RA, YAW, MAXT, TFAC, O
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) :func:`features` and :func:`step` with the batch driver's argument types on
-    one vehicle that is done (nothing is computed)."""
+    """Compile (or load from numba's cache) :func:`inputs` and :func:`step` with the batch
+    driver's argument types on one vehicle that is done (nothing is computed)."""
     from sitl_mock.world.kernel import ATT, NF  # noqa: PLC0415
 
     f = lambda *shape: np.zeros(shape)  # noqa: E731
     S = np.zeros((1, ATT + 1), dtype=np.int64)
     S[0, DONE] = 1
     obs = np.zeros(1, dtype=np.int64)
-    features(f(1, NF), S, obs, f(1, 3), f(1, 3), f(9), f(11, 70), f(NC), f(1, 70))
-    step(f(1, NF), S, f(1, 70, 3), f(1, 3), f(1, 3), f(1, 3), f(1, 3), f(3, 14), f(3), f(NC),
-         obs, f(1, 3), f(1, 3), f(1, 3), f(1), f(1), f(1), f(1, NOUT), f(1), f(1), f(1, 70))
+    inputs(f(1, NF), S, obs, f(1, 3), f(1, 3), f(9, 1))
+    step(f(1, NF), S, f(1, 70, 3), f(1, 3), f(1, 3), f(1, 3), f(1, 3), f(3, 14), f(3), f(NC), obs, f(1, 3), f(1), f(1),
+         f(1), f(1, NOUT), f(1), f(1), f(70, 1), f(3, 1), f(3, 1), f(3, 1))

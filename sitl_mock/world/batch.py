@@ -247,8 +247,8 @@ class _BatchedCompiled(_Batched):
         pos, n = self.pos, self.n
         sub = pos.subsystem
         self.L, self.unit = L, pos.thrust_unit
-        self.W = np.ascontiguousarray(sub.w_hat)  # (n, neurons, 3)
-        self.E, self.WN = np.ascontiguousarray(sub.eps_hat), np.ascontiguousarray(sub._w_norm)
+        self.W, self.WN = sub._w_t.copy(), sub._w_norm_t.copy()  # W_hat (3, neurons, n), |W_hat| (3, n)
+        self.E = np.ascontiguousarray(sub.eps_hat)  # (n, 3)
         self.AF, self.VP = np.zeros((n, 3)), np.zeros((n, 3))
         self.AX = np.ascontiguousarray(np.column_stack([np.ravel(c) for c in sub._c3] + [
             np.ravel(sub._w_gain3), np.ravel(sub._w_leak3), np.ravel(sub._eps_gain3)]))
@@ -264,7 +264,7 @@ class _BatchedCompiled(_Batched):
         obs = np.full(n, K.OBS, dtype=np.int64)
         obs[self.vo_rows] = K.VOP
         self.obs_col, self.out = obs, np.zeros((n, L.NOUT))
-        self.prev_thr, self.kappa = np.zeros(n), np.zeros((9, n))
+        self.prev_thr, self.kappa, self.scratch = np.zeros(n), np.zeros((9, n)), np.zeros((10, n))
         if not L.step.signatures:  # compile / load numba's cache here, not inside the run's wall time
             L.warm_up()
 
@@ -275,7 +275,8 @@ class _BatchedCompiled(_Batched):
             phi = sub.rbf.features_t(kappa)  # eq (11), (neurons, n)
             s, _, swp, xi = sub.surface_terms(kappa)  # S (eq 15), |S|**chi (eq 6, 18), diag(Xi) (eq 19)
         bad = L.step(F, S, self.W, self.E, self.WN, self.AF, self.VP, self.AX, self.KA, C, self.obs_col, self.ref_a,
-                     self.ref_yaw, self.max_t, self.thr_fac, self.out, self.tv_thrust, self.prev_thr, phi, s, swp, xi)
+                     self.ref_yaw, self.max_t, self.thr_fac, self.out, self.tv_thrust, self.prev_thr, phi, s, swp, xi,
+                     self.scratch)
         C[L.C_HAVE_PREV] = C[L.C_HAVE_V] = 1.0
         if bad >= 0:
             raise ValueError(f"quaternion {F[bad, K.QD:K.QD + 4].tolist()} has no usable norm")

@@ -1,29 +1,34 @@
-"""A compiled copy of the batched position cascade, for the offline simulator only (numba).
+"""A compiled copy of the batched position cascade's W_hat part, for the offline simulator only (numba).
 
-``step`` is one position step of every live vehicle of a batch: what
-``companion.control.cascade_batch.PositionCascadeBatch.step`` (the reference, numpy, the one the
-daemon's equations are checked against) followed by ``batch._Batched.step``'s bookkeeping does,
-fused per vehicle in one loop: the features of eq (11), the law of eq (15)/(6)/(18) per axis, the
-deviations (feed-forward, acceleration feedback), the Sec III conversion with its limits and the
-anti-windup, the update of eq (19), the quaternion, then the thrust in newtons, the non-finite
-counts and the thrust's total variation written into the kernel's arrays. Every element is the
-reference's operations in its order (``neural_fxsmc.axis_law``, ``cascade.thrust_to_attitude_floats``,
-``quat_zyx_components``, ``accel_feedback.VelocityDerivative``); only the sums over the 70
-neurons (W_hat^T Phi, |W_hat|, the exponent of eq (11)) and libm's transcendental functions may
-differ in the last bits. tests/plant/test_batch_law.py asserts <= 1e-9 against the numpy batch
-on hover_payload and the robustness family (the traces and every metric).
+One position step of a batch (``batch._BatchedCompiled.step``, ``SimOptions.batch_law = "numba"``,
+run_batch's default) is companion/control's numpy batch for everything that needs neither W_hat
+nor eps_hat: the features Phi of eq (11) (``RBFN.features_t``) and S (eq 15), |S|**chi (eq 6,
+18) and diag(Xi) (eq 19) (``NeuralFxSMCBatch.surface_terms``: numpy's vector exp / tanh / pow),
+then :func:`step` here for the rest, what ``PositionCascadeBatch.step`` (the reference, numpy:
+the daemon's equations) followed by ``batch._Batched.step``'s bookkeeping does: W_hat^T Phi,
+eq (18) (``NeuralFxSMCBatch._law``), the deviations (feed-forward, acceleration feedback:
+``accel_feedback.VelocityDerivative``), the Sec III conversion with its limits
+(``cascade.thrust_to_attitude_floats``) and the anti-windup, the update of eq (19)
+(``NeuralFxSMCBatch.adapt_t``) with |W_hat|, the quaternion (``cascade.quat_zyx_components``),
+then the thrust in newtons (``airframe.thrust_n_from_norm``), the non-finite counts and the
+thrust's total variation written into the kernel's arrays. Every element is the reference's
+operations in its order, NaN as numpy's; only the sums over the 70 neurons (W_hat^T Phi,
+|W_hat|) may be in another order and libm's sin / cos / asin / atan2 / hypot differ from numpy's
+in the last bit. tests/plant/test_batch_law.py asserts <= 1e-9 against the numpy batch (every
+trace field and metric, the robustness family and hover_payload, the limits, the network held at
+zero) and equal sweep verdicts; tests/plant/test_batch_sim.py checks both against the Python path.
 
-Not imported by companion/control or the daemon (tests/plant/test_kernel.py): the gains, centres
-and limits are read from a ``PositionCascadeBatch`` (``sitl_mock.world.batch_law``), so the
+Not imported by companion/control or the daemon (tests/plant/test_kernel.py). The gains and
+limits come from the numpy batch (``PositionCascadeBatch``) the driver builds first, so the
 equations' constants have one source.
 
-Arrays (one row per vehicle): ``W`` (n, neurons, 3) = W_hat (the single path's (neurons, 3) per
-vehicle), ``E`` (n, 3) = eps_hat, ``WN`` (n, 3) = |W_hat| per axis (column norms) of ``W``,
-``AF`` (n, 3) the filtered acceleration a_f and ``VP`` (n, 3) the previous velocity;
-``CA`` (neurons, 11) ``RBFN._c_aug``; ``AX`` (3, 14) per axis ``(k1, k2, r1, r2, m, alpha,
-beta, -Lambda, r2 K2, r2 - 1, xi_floor, 1/rho1, varsigma/rho1, 1/rho2)``, ``KA`` (3,) K_a,
-``INV`` (9,) the input scales' inverses; ``C`` the scalars at the ``C_*`` indices;
-``OUT`` (n, NOUT): what the records read (the values *used* in the step, before its update).
+Arrays: ``W`` (3, neurons, n) = W_hat (the numpy batch's layout: the batch axis last, so the
+sums over the neurons run as vector loops over the vehicles), ``WN`` (3, n) = |W_hat| per axis,
+``E`` (n, 3) = eps_hat, ``AF`` (n, 3) the filtered acceleration a_f, ``VP`` (n, 3) the previous
+velocity; ``AX`` (3, 14) per axis ``(k1, k2, r1, r2, m, alpha, beta, -Lambda, r2 K2, r2 - 1,
+xi_floor, 1/rho1, varsigma/rho1, 1/rho2)``, ``KA`` (3,) K_a; ``C`` the scalars at the ``C_*``
+indices; ``OUT`` (n, NOUT): what the records read (the values *used* in the step, before its
+update).
 """
 
 from __future__ import annotations
@@ -97,7 +102,7 @@ def inputs(F, S, OBSC, RP, RV, KAPPA):
 
 
 @njit
-def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RA, YAW, MAXT, TFAC, OUT, TV, PREV, PHI, SS, SWP, XI):
+def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RA, YAW, MAXT, TFAC, OUT, TV, PREV, PHI, SS, SWP, XI, SC):
     """One position step of every vehicle with ``S[i, DONE] == 0`` (module docstring), after
     companion/control's numpy batch computed what needs neither W_hat nor eps_hat: ``PHI``
     (neurons, n) the features of eq (11) (``RBFN.features_t``), ``SS``, ``SWP``, ``XI`` (3, n)
@@ -106,23 +111,27 @@ def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RA, YAW, MAXT, TFAC, OUT, TV, 
     reference's acceleration (m/s^2), ``YAW`` (n,) (rad); writes ``F[i, THR]`` (N) and
     ``F[i, QD:QD + 4]`` (q_enu_flu_d, w >= 0), the state arrays, ``OUT``, ``TV`` (the thrust's
     total variation) and ``PREV`` (the last thrust). Returns the first live vehicle whose
-    quaternion is not usable, or -1."""
+    quaternion is not usable, or -1. ``SC`` (10, n): scratch."""
     n, nn = F.shape[0], PHI.shape[0]
     dt, accel = C[C_DT], C[C_ACCEL] != 0.0
     have_prev, network = C[C_HAVE_PREV] != 0.0, C[C_NET] != 0.0
     bad_q = -1
+    # W_hat^T Phi of every vehicle: per vehicle the sum over the neurons in their order, the vehicles
+    # in one vector loop (the batch axis last, as NeuralFxSMCBatch lays W_hat out)
+    for a in range(3):
+        for i in range(n):
+            SC[a, i] = 0.0
+        for j in range(nn):
+            for i in range(n):
+                SC[a, i] += W[a, j, i] * PHI[j, i]
     last_yaw, sy, cy, syh, cyh = math.nan, 0.0, 1.0, 0.0, 1.0
     for i in range(n):
+        SC[9, i] = 0.0  # 1: vehicle i's W_hat takes this step's update (below)
         if S[i, DONE] != 0:
             continue
         o = OBSC[i]
         vx, vy, vz = F[i, o + 3], F[i, o + 4], F[i, o + 5]
-        w0 = w1 = w2 = 0.0
-        for j in range(nn):  # W_hat^T Phi (Phi: eq (11))
-            p = PHI[j, i]
-            w0 += W[i, j, 0] * p
-            w1 += W[i, j, 1] * p
-            w2 += W[i, j, 2] * p
+        w0, w1, w2 = SC[0, i], SC[1, i], SC[2, i]
         eps0, eps1, eps2 = E[i, 0], E[i, 1], E[i, 2]
         # m_hat = clamp(-eps_hat_z, hover range) / g (gain_unit: acceleration), else 1 (neural_fxsmc docstring)
         m_hat = _nan_min(_nan_max(-eps2, C[C_HLO]), C[C_HHI]) / G_M_S2 if accel else 1.0
@@ -133,7 +142,7 @@ def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RA, YAW, MAXT, TFAC, OUT, TV, 
         finite = math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)
         OUT[i, O_S], OUT[i, O_S + 1], OUT[i, O_S + 2] = s0, s1, s2
         OUT[i, O_EPS], OUT[i, O_EPS + 1], OUT[i, O_EPS + 2] = eps0, eps1, eps2
-        OUT[i, O_WN], OUT[i, O_WN + 1], OUT[i, O_WN + 2] = WN[i, 0], WN[i, 1], WN[i, 2]
+        OUT[i, O_WN], OUT[i, O_WN + 1], OUT[i, O_WN + 2] = WN[0, i], WN[1, i], WN[2, i]
         OUT[i, O_HOV] = -eps2
         if C[C_FF] != 0.0:  # deviation: feed-forward + m_hat a_ref
             u0, u1, u2 = u0 + m_hat * RA[i, 0], u1 + m_hat * RA[i, 1], u2 + m_hat * RA[i, 2]
@@ -174,20 +183,10 @@ def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RA, YAW, MAXT, TFAC, OUT, TV, 
             sx0, sx1, sx2 = s0 * x0, s1 * x1, s2 * x2  # S^T Xi (Xi diagonal)
             if accel:  # the learning gains in m/s^2 units -> output unit (the leak is a rate: unscaled)
                 sx0, sx1, sx2 = sx0 * m_hat, sx1 * m_hat, sx2 * m_hat
-            if network:
-                c0, c1, c2 = (g01 * AX[0, 11]) * sx0, (g01 * AX[1, 11]) * sx1, (g2 * AX[2, 11]) * sx2
-                k0, k1, k2 = 1.0 - g01 * AX[0, 12], 1.0 - g01 * AX[1, 12], 1.0 - g2 * AX[2, 12]
-                n0 = n1 = n2 = 0.0
-                for j in range(nn):  # W_hat (1 - dt varsigma / rho1) + (dt / rho1) Phi S^T Xi
-                    p = PHI[j, i]
-                    a0 = W[i, j, 0] * k0 + c0 * p
-                    a1 = W[i, j, 1] * k1 + c1 * p
-                    a2 = W[i, j, 2] * k2 + c2 * p
-                    W[i, j, 0], W[i, j, 1], W[i, j, 2] = a0, a1, a2
-                    n0 += a0 * a0
-                    n1 += a1 * a1
-                    n2 += a2 * a2
-                WN[i, 0], WN[i, 1], WN[i, 2] = math.sqrt(n0), math.sqrt(n1), math.sqrt(n2)
+            if network:  # the update's gains dt / rho1 S^T Xi and decay 1 - dt varsigma / rho1, applied below
+                SC[3, i], SC[4, i], SC[5, i] = (g01 * AX[0, 11]) * sx0, (g01 * AX[1, 11]) * sx1, (g2 * AX[2, 11]) * sx2
+                SC[6, i], SC[7, i], SC[8, i] = 1.0 - g01 * AX[0, 12], 1.0 - g01 * AX[1, 12], 1.0 - g2 * AX[2, 12]
+                SC[9, i] = 1.0
             E[i, 0] = eps0 + (g01 * AX[0, 13]) * sx0  # eq (19): eps_hat
             E[i, 1] = eps1 + (g01 * AX[1, 13]) * sx1
             E[i, 2] = eps2 + (g2 * AX[2, 13]) * sx2
@@ -219,6 +218,19 @@ def step(F, S, W, E, WN, AF, VP, AX, KA, C, OBSC, RA, YAW, MAXT, TFAC, OUT, TV, 
         OUT[i, O_ROLL], OUT[i, O_PITCH], OUT[i, O_YAW] = roll, pitch, yaw
         OUT[i, O_THR], OUT[i, O_THRC] = thrust, thrust_cmd
         OUT[i, O_SAT] = 1.0 if (t_sat or tilt_sat) else 0.0
+    if network:  # eq (19): W_hat (1 - dt varsigma / rho1) + (dt / rho1) Phi S^T Xi, |W_hat| of the new W_hat
+        for a in range(3):
+            for i in range(n):
+                SC[a, i] = 0.0
+            for j in range(nn):
+                for i in range(n):
+                    if SC[9, i] != 0.0:
+                        w = W[a, j, i] * SC[6 + a, i] + SC[3 + a, i] * PHI[j, i]
+                        W[a, j, i] = w
+                        SC[a, i] += w * w
+            for i in range(n):
+                if SC[9, i] != 0.0:
+                    WN[a, i] = math.sqrt(SC[a, i])
     return bad_q
 
 
@@ -232,5 +244,5 @@ def warm_up() -> None:
     S[0, DONE] = 1
     obs = np.zeros(1, dtype=np.int64)
     inputs(f(1, NF), S, obs, f(1, 3), f(1, 3), f(9, 1))
-    step(f(1, NF), S, f(1, 70, 3), f(1, 3), f(1, 3), f(1, 3), f(1, 3), f(3, 14), f(3), f(NC), obs, f(1, 3), f(1), f(1),
-         f(1), f(1, NOUT), f(1), f(1), f(70, 1), f(3, 1), f(3, 1), f(3, 1))
+    step(f(1, NF), S, f(3, 70, 1), f(1, 3), f(3, 1), f(1, 3), f(1, 3), f(3, 14), f(3), f(NC), obs, f(1, 3), f(1), f(1),
+         f(1), f(1, NOUT), f(1), f(1), f(70, 1), f(3, 1), f(3, 1), f(3, 1), f(10, 1))

@@ -7,7 +7,7 @@ each plant step except the position controller, in its order:
 - ``pre(k)``: the sensor model (``sensors.SensorModel``: latency buffer, Gaussian noise, the
   attitude noise as a small body rotation) and the VO sampler (``sensors.VoSampler``: samples
   due at ``k dt``, noise, latency) on the true state;
-- ``post(k)``: the PX4-like inner loop when due (attitude P ``kernel_fns.attitude_p`` = PX4
+- ``post(k)``: the PX4-like inner loop when due (attitude P ``px4_like.attitude_p`` compiled = PX4
   AttitudeControl; rate PID ``kernel_fns.rate_axis`` = PX4 RateControl, its D-term low-pass),
   the torque's finiteness and total variation, the state part of the record, then one plant step
   (``body.Plant.step``: clamps, first-order motor lag ``y += a (u - y)``, the payload schedule
@@ -188,7 +188,7 @@ def _inner(F, S, P, i, att_dt, dterm_a):
     o = OBS
     sp0, sp1, sp2 = attitude_p(F[i, o + 6], F[i, o + 7], F[i, o + 8], F[i, o + 9], F[i, QD], F[i, QD + 1],
                                F[i, QD + 2], F[i, QD + 3], P[i, ATTP], P[i, ATTP + 1], P[i, ATTP + 2], P[i, YAWW],
-                               P[i, ATTLIM], P[i, ATTLIM + 1], P[i, ATTLIM + 2])
+                               P[i, ATTLIM], P[i, ATTLIM + 1], P[i, ATTLIM + 2], 0.0)
     r0, r1, r2 = F[i, o + 10], F[i, o + 11], F[i, o + 12]
     if S[i, HPR] and att_dt > 0:  # D-term: low-passed derivative of the measured rate
         F[i, ACC] = F[i, ACC] + dterm_a * ((r0 - F[i, PREV]) / att_dt - F[i, ACC])

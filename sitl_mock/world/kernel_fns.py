@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from sitl_mock.world import plant as _plant
+from sitl_mock.world import plant as _plant, px4_like as _px4
 from sitl_mock.world.kernel_jit import njit, njit_inline
 
 _SQRT1_2 = math.sqrt(0.5)
@@ -25,6 +25,11 @@ _I_FACTOR_RAD_S = math.radians(400.0)  # px4_like._I_FACTOR_RAD_S (rate_control.
 #: thrust along body z and linear drag, quaternion kinematics, Euler's equations with the rotor
 #: gyroscopic term and the payload's weight torque), the same source.
 rigid_deriv = njit_inline(_plant.rigid_deriv)
+#: ``px4_like.attitude_p`` compiled (PX4 AttitudeControl::update: reduced attitude, yaw weighted by
+#: MC_YAW_WEIGHT, error ``2 imag(q^-1 q_d)`` canonical, rate setpoint ``P .* e`` (+ the yaw-rate
+#: feed-forward, 0 here) clamped to the rate limits), the same source; the caller checks that
+#: ``q_d`` has a usable norm.
+attitude_p = njit_inline(_px4.attitude_p)
 
 
 def rk4_rigid(x, ctx, dt, consts):
@@ -94,56 +99,6 @@ def wind_accel(t_s, vx, vy, vz, m, w, gusts):
     return 0.0 + k * (wx - vx) / m, 0.0 + k * (wy - vy) / m, 0.0 + k * (wz - vz) / m
 
 
-def quat_between(ax, ay, az, bx, by, bz):
-    """``px4_like._quat_between``: the shortest rotation taking unit ``a`` to ``b``, unnormalised
-    (w, x, y, z) and its norm (the opposite case: a perpendicular axis, norm 1)."""
-    dt = ax * bx + ay * by + az * bz
-    if dt < -1.0 + 1e-7:
-        cx, cy, cz = 0.0, az, -ay  # a x (1, 0, 0)
-        if math.sqrt(cx * cx + cy * cy + cz * cz) < 1e-6:
-            cx, cy, cz = -az, 0.0, ax  # a x (0, 1, 0)
-        n = math.sqrt(cx * cx + cy * cy + cz * cz)
-        return 0.0, cx / n, cy / n, cz / n, 1.0
-    rw, rx, ry, rz = 1.0 + dt, ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-    return rw, rx, ry, rz, math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
-
-
-def attitude_p(w, x, y, z, qdw, qdx, qdy, qdz, p0, p1, p2, yaw_w, l0, l1, l2):
-    """``px4_like.attitude_p`` (PX4 AttitudeControl::update: reduced attitude, yaw weighted by
-    MC_YAW_WEIGHT, error ``2 imag(q^-1 q_d)`` canonical, rate setpoint ``P .* e`` clamped to the
-    rate limits; no yaw-rate feed-forward) on one vehicle: rate setpoint (rad/s, FLU). The caller
-    checks that ``q_d`` has a usable norm."""
-    n = math.sqrt(qdw * qdw + qdx * qdx + qdy * qdy + qdz * qdz)
-    qdw, qdx, qdy, qdz = qdw / n, qdx / n, qdy / n, qdz / n
-    sgn = 1.0 - 2.0 * (qdw < 0)
-    qdw, qdx, qdy, qdz = qdw * sgn, qdx * sgn, qdy * sgn, qdz * sgn
-    ax, ay, az = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
-    bx, by, bz = 2 * (qdx * qdz + qdw * qdy), 2 * (qdy * qdz - qdw * qdx), 1 - 2 * (qdx * qdx + qdy * qdy)
-    rw, rx, ry, rz, rn = quat_between(ax, ay, az, bx, by, bz)
-    rw, rx, ry, rz = rw / rn, rx / rn, ry / rn, rz / rn
-    use_qd = abs(rx) > 1 - 1e-5 or abs(ry) > 1 - 1e-5
-    rw, rx, ry, rz = (rw * w - rx * x - ry * y - rz * z, rw * x + rx * w + ry * z - rz * y,
-                      rw * y - rx * z + ry * w + rz * x, rw * z + rx * y - ry * x + rz * w)
-    if use_qd:
-        rw, rx, ry, rz = qdw, qdx, qdy, qdz
-    cw, cx, cy, cz = rw, -rx, -ry, -rz
-    yw_ = cw * qdw - cx * qdx - cy * qdy - cz * qdz
-    yz_ = cw * qdz + cx * qdy - cy * qdx + cz * qdw
-    sgn = 1.0 - 2.0 * (yw_ < 0)
-    yw_, yz_ = yw_ * sgn, yz_ * sgn
-    wc = min(1.0, max(-1.0, yw_))
-    zc = min(1.0, max(-1.0, yz_))
-    ew, ez = math.cos(yaw_w * math.acos(wc)), math.sin(yaw_w * math.asin(zc))
-    fw, fx, fy, fz = rw * ew - rz * ez, rx * ew + ry * ez, ry * ew - rx * ez, rw * ez + rz * ew
-    ex = w * fx - x * fw - y * fz + z * fy
-    ey = w * fy + x * fz - y * fw - z * fx
-    ez_ = w * fz - x * fy + y * fx - z * fw
-    sgn = 1.0 - 2.0 * (w * fw + x * fx + y * fy + z * fz < 0)
-    ex, ey, ez_ = ex * sgn, ey * sgn, ez_ * sgn
-    r0, r1, r2 = 2.0 * ex * p0, 2.0 * ey * p1, 2.0 * ez_ * p2
-    return min(l0, max(-l0, r0)), min(l1, max(-l1, r1)), min(l2, max(-l2, r2))
-
-
 def rate_axis(err, sp, integ, acc, P, I, D, FF, J, lim, dt, landed):
     """One axis of ``px4_like.RateControl.update_components`` (PX4 RateControl::update: torque
     ``J (P e + I_state - D accel + FF sp)``, the integral not pushed further into a saturated
@@ -182,5 +137,5 @@ def euler_zyx(w, x, y, z):
 
 
 rk4_rigid, _axpy, rigid_level = njit_inline(rk4_rigid), njit_inline(_axpy), njit_inline(rigid_level)
-residual_rotor_speed, wind_accel, quat_between = njit_inline(residual_rotor_speed), njit_inline(wind_accel), njit_inline(quat_between)
-attitude_p, rate_axis, noisy_quat, euler_zyx = njit_inline(attitude_p), njit_inline(rate_axis), njit_inline(noisy_quat), njit_inline(euler_zyx)
+residual_rotor_speed, wind_accel = njit_inline(residual_rotor_speed), njit_inline(wind_accel)
+rate_axis, noisy_quat, euler_zyx = njit_inline(rate_axis), njit_inline(noisy_quat), njit_inline(euler_zyx)

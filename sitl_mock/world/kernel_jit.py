@@ -6,7 +6,7 @@ Only the offline simulator's compiled backend imports this (``sitl_mock.world.ke
 cached next to the sources (``__pycache__``), so later processes load it instead of compiling.
 
 numba checks a cached function against its own source file only, not the functions it calls
-(``kernel.segment`` inlines ``plant.rigid_deriv``): an edit of plant.py would leave a stale
+(``kernel.segment`` inlines ``plant.rigid_deriv`` and ``px4_like.attitude_p``): an edit of plant.py would leave a stale
 compiled plant. So the cache is stamped with a hash of every source the kernel is built from
 (:data:`SOURCES`); on a mismatch the kernel's cache files are deleted before anything loads them.
 """
@@ -17,8 +17,8 @@ import hashlib
 import pathlib
 
 _HERE = pathlib.Path(__file__).resolve().parent
-SOURCES = ("plant.py", "kernel_fns.py", "kernel.py", "kernel_jit.py")
-_CACHED = ("kernel.", "kernel_fns.", "plant.")  # numba's cache files: <module>.<function>-<line>.py3XX[.N].nb[ic]
+SOURCES = ("plant.py", "px4_like.py", "kernel_fns.py", "kernel.py", "kernel_jit.py", "law_kernel.py")
+_CACHED = ("kernel.", "kernel_fns.", "plant.", "px4_like.", "law_kernel.")  # law_kernel: kernel.py's column constants  # numba's cache files: <module>.<function>-<line>.py3XX[.N].nb[ic]
 
 INSTALL = "pip install -e '.[sim]'  (or: pip install 'numba>=0.63')"
 

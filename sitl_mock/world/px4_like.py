@@ -79,57 +79,57 @@ class AttitudeControl:
         # Scalar arithmetic on Python floats (the numpy version's per-call cost on 3- and 4-vectors
         # was most of a simulated second); the same operations in the same order as
         # _quat_between / quat_mul / quat_to_rot (tests/sim/test_px4_like.py compares them).
-        q = [float(v) for v in q_enu_flu]
-        qd = [float(v) for v in q_d_enu_flu]
-        return np.array(attitude_p(q, qd, self._p_t, self._yaw_w, self._lim_t, yawspeed_ff_rad_s, SCALAR))
+        w, x, y, z = (float(v) for v in q_enu_flu)
+        qdw, qdx, qdy, qdz = (float(v) for v in q_d_enu_flu)
+        n = math.sqrt(qdw * qdw + qdx * qdx + qdy * qdy + qdz * qdz)
+        if not math.isfinite(n) or n < 1e-12:
+            raise ValueError(f"quaternion {[qdw, qdx, qdy, qdz]} has no usable norm")
+        (p0, p1, p2), (l0, l1, l2) = self._p_t, self._lim_t
+        return np.array(attitude_p(w, x, y, z, qdw, qdx, qdy, qdz, p0, p1, p2, self._yaw_w, l0, l1, l2,
+                                   float(yawspeed_ff_rad_s)))
 
 
-def attitude_p(q, qd, p, yaw_w, lim, yawspeed_ff_rad_s, ops):
-    """PX4's attitude P (class docstring) on components: ``q``, ``qd`` 4 components [w, x, y, z]
-    (ENU/FLU), ``p`` / ``lim`` 3 gains (rad/s per rad) and rate limits (rad/s), ``yaw_w`` the yaw
-    weight; each a float (one vehicle, ``ops = SCALAR``) or an array over the batch axis
-    (``ARRAY``, companion.control.elementwise). Returns the 3 rate-setpoint components (rad/s, FLU)."""
-    w, x, y, z = q
-    qdw, qdx, qdy, qdz = qd
-    n = ops.sqrt(qdw * qdw + qdx * qdx + qdy * qdy + qdz * qdz)
-    if ops.any(~ops.isfinite(n) | (n < 1e-12)) if ops.array else (not math.isfinite(n) or n < 1e-12):
-        raise ValueError(f"quaternion {qd} has no usable norm")
+def attitude_p(w, x, y, z, qdw, qdx, qdy, qdz, p0, p1, p2, yaw_w, l0, l1, l2, yawspeed_ff_rad_s):
+    """PX4's attitude P (class docstring) on floats: ``q = (w, x, y, z)``, ``q_d = (qdw, ...)``
+    (ENU/FLU; ``q_d`` of a usable norm: the caller checks), ``p0..p2`` / ``l0..l2`` the gains
+    (rad/s per rad) and rate limits (rad/s), ``yaw_w`` the yaw weight, the yaw-rate feed-forward
+    (rad/s). Returns the rate setpoint (rad/s, FLU). Plain floats and ``math`` only: the compiled
+    simulator compiles this function itself (``kernel_fns.attitude_p``), so the attitude P is
+    written once; the operations are those of the vector form (tests/sim/test_px4_like.py)."""
+    n = math.sqrt(qdw * qdw + qdx * qdx + qdy * qdy + qdz * qdz)
     qdw, qdx, qdy, qdz = qdw / n, qdx / n, qdy / n, qdz / n
     sgn = 1.0 - 2.0 * (qdw < 0)  # canonical q_d (w >= 0): a sign flip is a product by -1.0, exact
     qdw, qdx, qdy, qdz = qdw * sgn, qdx * sgn, qdy * sgn, qdz * sgn
     # body z axes (third columns of R(q), R(q_d))
     ax, ay, az = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
     bx, by, bz = 2 * (qdx * qdz + qdw * qdy), 2 * (qdy * qdz - qdw * qdx), 1 - 2 * (qdx * qdx + qdy * qdy)
+    # qd_red: the shortest rotation taking a to b (_quat_between, matrix::Quatf(v1, v2))
     dt = ax * bx + ay * by + az * bz
-    rw, rx, ry, rz = 1.0 + dt, ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-    rn = ops.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
-    opposite = dt < -1.0 + 1e-7
-    if ops.any(opposite):  # opposite tilt: the rare path, through the vector helper (row by row)
-        if not ops.array:
-            rw, rx, ry, rz = (float(v) for v in _quat_between(np.array([ax, ay, az]), np.array([bx, by, bz])))
-            rn = 1.0
-        else:
-            rw, rx, ry, rz, rn = (np.array(v, dtype=float) for v in (rw, rx, ry, rz, rn))
-            for i in np.flatnonzero(opposite):
-                rw[i], rx[i], ry[i], rz[i] = _quat_between(np.array([ax[i], ay[i], az[i]]), np.array([bx[i], by[i], bz[i]]))
-                rn[i] = 1.0
+    if dt < -1.0 + 1e-7:  # opposite tilt: about a perpendicular axis, a x (1, 0, 0) or a x (0, 1, 0)
+        cx, cy, cz = 0.0, az, -ay
+        if math.sqrt(cx * cx + cy * cy + cz * cz) < 1e-6:
+            cx, cy, cz = -az, 0.0, ax
+        cn = math.sqrt(cx * cx + cy * cy + cz * cz)
+        rw, rx, ry, rz, rn = 0.0, cx / cn, cy / cn, cz / cn, 1.0
+    else:
+        rw, rx, ry, rz = 1.0 + dt, ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        rn = math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
     rw, rx, ry, rz = rw / rn, rx / rn, ry / rn, rz / rn
-    use_qd = (ops.abs(rx) > 1 - 1e-5) | (ops.abs(ry) > 1 - 1e-5) if ops.array else (abs(rx) > 1 - 1e-5 or abs(ry) > 1 - 1e-5)
+    use_qd = abs(rx) > 1 - 1e-5 or abs(ry) > 1 - 1e-5
     # qd_red * q (or q_d itself when the reduced rotation is ill-defined)
     rw, rx, ry, rz = (rw * w - rx * x - ry * y - rz * z, rw * x + rx * w + ry * z - rz * y,
                       rw * y - rx * z + ry * w + rz * x, rw * z + rx * y - ry * x + rz * w)
-    if ops.any(use_qd):
-        rw, rx, ry, rz = (ops.where(use_qd, qdw, rw), ops.where(use_qd, qdx, rx), ops.where(use_qd, qdy, ry),
-                          ops.where(use_qd, qdz, rz))
+    if use_qd:
+        rw, rx, ry, rz = qdw, qdx, qdy, qdz
     # qd_dyaw = canonical(conj(qd_red) * qd)
     cw, cx, cy, cz = rw, -rx, -ry, -rz
     yw_ = cw * qdw - cx * qdx - cy * qdy - cz * qdz
     yz_ = cw * qdz + cx * qdy - cy * qdx + cz * qdw
     sgn = 1.0 - 2.0 * (yw_ < 0)
     yw_, yz_ = yw_ * sgn, yz_ * sgn
-    wc = ops.minimum(1.0, ops.maximum(-1.0, yw_))
-    zc = ops.minimum(1.0, ops.maximum(-1.0, yz_))
-    ew, ez = ops.cos(yaw_w * ops.acos(wc)), ops.sin(yaw_w * ops.asin(zc))
+    wc = min(1.0, max(-1.0, yw_))
+    zc = min(1.0, max(-1.0, yz_))
+    ew, ez = math.cos(yaw_w * math.acos(wc)), math.sin(yaw_w * math.asin(zc))
     # q_d = qd_red * (ew, 0, 0, ez)
     fw, fx, fy, fz = rw * ew - rz * ez, rx * ew + ry * ez, ry * ew - rx * ez, rw * ez + rz * ew
     # qe = canonical(conj(q) * q_d)
@@ -138,16 +138,13 @@ def attitude_p(q, qd, p, yaw_w, lim, yawspeed_ff_rad_s, ops):
     ez_ = w * fz - x * fy + y * fx - z * fw
     sgn = 1.0 - 2.0 * (w * fw + x * fx + y * fy + z * fz < 0)
     ex, ey, ez_ = ex * sgn, ey * sgn, ez_ * sgn
-    p0, p1, p2 = p
     r0, r1, r2 = 2.0 * ex * p0, 2.0 * ey * p1, 2.0 * ez_ * p2
     if yawspeed_ff_rad_s:
         # world yaw axis in the body frame: third row of R(q)
         r0 += 2 * (x * z - w * y) * yawspeed_ff_rad_s
         r1 += 2 * (y * z + w * x) * yawspeed_ff_rad_s
         r2 += (1 - 2 * (x * x + y * y)) * yawspeed_ff_rad_s
-    l0, l1, l2 = lim
-    return (ops.minimum(l0, ops.maximum(-l0, r0)), ops.minimum(l1, ops.maximum(-l1, r1)),
-            ops.minimum(l2, ops.maximum(-l2, r2)))
+    return min(l0, max(-l0, r0)), min(l1, max(-l1, r1)), min(l2, max(-l2, r2))
 
 
 # ------------------------------------------------------------------------------ rate PID

@@ -18,7 +18,6 @@ from sitl_mock.world.offline import SimOptions
 from sitl_mock.world.plant import RigidBodyPlant
 from sitl_mock.world.px4_like import attitude_p
 from sitl_mock.world.scenario import load_scenario
-from companion.control.elementwise import SCALAR
 
 
 def _loaded(code: str) -> str:
@@ -47,16 +46,20 @@ def test_without_numba_the_compiled_path_names_the_pip_command():
     assert "numba" in raised and "pip install" in raised and "[sim]" in raised, out.stdout
 
 
-def test_attitude_p_equals_the_reference_including_opposite_tilts():
+def test_attitude_p_compiled_equals_python_including_opposite_tilts():
+    """One source (px4_like.attitude_p), run by CPython (the reference path, the mock) and by numba
+    (the kernel): the same floats, also in the opposite-tilt branch and with the yaw feed-forward."""
+    assert kernel_fns.attitude_p.py_func is attitude_p
     rng = np.random.default_rng(7)
     p, lim, yaw_w = (6.5, 6.5, 7.0), (3.8, 3.8, 3.5), 0.4
     cases = [rng.normal(size=(2, 4)) for _ in range(300)]
     cases.append(np.array([[1.0, 0, 0, 0], [0.0, 1.0, 0, 0]]))  # upside-down target: the opposite-tilt branch
     cases.append(np.array([[0.0, 0, 1.0, 0], [1.0, 0.0, 0, 0]]))
-    for q, qd in cases:
+    for k, (q, qd) in enumerate(cases):
         q = q / np.linalg.norm(q)
-        ref = attitude_p(list(q), list(qd), p, yaw_w, lim, 0.0, SCALAR)
-        got = kernel_fns.attitude_p(*q, *qd, *p, yaw_w, *lim)
+        ff = 0.3 if k % 2 else 0.0
+        ref = attitude_p(*q.tolist(), *qd.tolist(), *p, yaw_w, *lim, ff)
+        got = kernel_fns.attitude_p(*q, *qd, *p, yaw_w, *lim, ff)
         assert np.max(np.abs(np.array(ref) - np.array(got))) < 1e-12
 
 

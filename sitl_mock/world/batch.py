@@ -265,6 +265,11 @@ class _BatchedCompiled(_Batched):
         obs[self.vo_rows] = K.VOP
         self.obs_col, self.out = obs, np.zeros((n, L.NOUT))
         self.prev_thr, self.kappa, self.scratch = np.zeros(n), np.zeros((9, n)), np.zeros((10, n))
+        # the records of OUT's columns: views of one (rows, n, NOUT) array, one copy per record row
+        self.rec_out = ro = np.zeros((w.n_rec, n, L.NOUT))
+        self.rec.update(eud=ro[:, :, L.O_ROLL:L.O_ROLL + 3], S=ro[:, :, L.O_S:L.O_S + 3], eps=ro[:, :, L.O_EPS:L.O_EPS + 3],
+                        wn=ro[:, :, L.O_WN:L.O_WN + 3])
+        self.rec1.update(thr=ro[:, :, L.O_THR], thrc=ro[:, :, L.O_THRC], hov=ro[:, :, L.O_HOV], sat=ro[:, :, L.O_SAT])
         if not L.step.signatures:  # compile / load numba's cache here, not inside the run's wall time
             L.warm_up()
 
@@ -283,11 +288,8 @@ class _BatchedCompiled(_Batched):
         self.w.ref_p[:] = self.ref_p
 
     def record(self, row):
-        L, O, rec, rec1 = self.L, self.out, self.rec, self.rec1
-        rec["pr"][row], rec["eud"][row] = self.ref_p, O[:, L.O_ROLL:L.O_ROLL + 3]
-        rec["S"][row], rec["eps"][row], rec["wn"][row] = O[:, L.O_S:L.O_S + 3], O[:, L.O_EPS:L.O_EPS + 3], O[:, L.O_WN:L.O_WN + 3]
-        rec1["thr"][row], rec1["thrc"][row], rec1["thrn"][row] = O[:, L.O_THR], O[:, L.O_THRC], self.w.F[:, self.K.THR]
-        rec1["hov"][row], rec1["sat"][row] = O[:, L.O_HOV], O[:, L.O_SAT]
+        self.rec_out[row] = self.out
+        self.rec["pr"][row], self.rec1["thrn"][row] = self.ref_p, self.w.F[:, self.K.THR]
 
 
 class _Each(_Controllers):

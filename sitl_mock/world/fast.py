@@ -151,12 +151,13 @@ class World:
                             int(options.stop_on_crash)], dtype=np.int64)
         self.ref_p = np.zeros((n, 3))
 
-    def advance(self, k0: int, k1: int) -> None:
-        """``kernel.segment`` from grid step ``k0`` to ``k1`` (blocks of random numbers refilled first)."""
+    def advance(self, k0: int, k1: int) -> int:
+        """``kernel.segment`` from grid step ``k0`` to ``k1`` (blocks of random numbers refilled first);
+        returns the number of vehicles still live."""
         K = self.K
         self.vo_noise.refill(self.S[:, K.VOI], self.margin + k1 - k0)
         self.sensor_noise.refill(self.S[:, K.SNI], self.margin + k1 - k0)
-        K.segment(self.F, self.S, self.P, self.PL, self.GT, self.VOQ, self.vo_noise.buf, self.SH, self.sensor_noise.buf,
+        return K.segment(self.F, self.S, self.P, self.PL, self.GT, self.VOQ, self.vo_noise.buf, self.SH, self.sensor_noise.buf,
                   self.REC, self.ref_p, self.CF, self.CI, k0, k1)
 
 
@@ -168,7 +169,7 @@ def kernel_module():
 
 
 def warm_up() -> float:
-    """Compile (or load from numba's cache) the kernel on a tiny world; returns the seconds it took."""
+    """Compile (or load from numba's cache) the kernel on a tiny world and the batch's compiled controller; returns the seconds it took."""
     t0 = time.perf_counter()
     K = kernel_module()
     from sitl_mock.world.offline import SimOptions  # noqa: PLC0415
@@ -180,4 +181,7 @@ def warm_up() -> float:
     w.F[:, K.QD] = 1.0
     w.advance(-1, 0)
     w.advance(0, 2)
+    from sitl_mock.world import law_kernel  # noqa: PLC0415 (the batch's compiled controller: batch.run_batch)
+
+    law_kernel.warm_up()
     return time.perf_counter() - t0

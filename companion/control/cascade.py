@@ -363,6 +363,7 @@ class AttitudeNeuralFxSMC:
         self.config = config
         self._tmax = np.asarray(config.output.torque_max_nm, dtype=float)
         self._neg_tmax = -self._tmax
+        self._tmax_f = tuple(np.broadcast_to(self._tmax, (3,)).tolist())  # the same limits as floats
         self.subsystem = NeuralFxSMC(config.attitude, seed)
 
     def step(
@@ -386,12 +387,15 @@ class AttitudeNeuralFxSMC:
             (r0, r1, r2), (d0, d1, d2) = e_dot, as_floats(euler_rate_d_rad_s)
             e_dot = (r0 - d0, r1 - d1, r2 - d2)
         sub = self.subsystem
-        out = sub.evaluate_floats(e, e_dot, euler_d)
-        tau = np.minimum(np.maximum(out.u, self._neg_tmax), self._tmax)  # (np.clip is slower)
-        sat = tau != out.u
+        out = sub.evaluate9(*e, *e_dot, *euler_d)
+        (u0, u1, u2), (m0, m1, m2) = out._floats[0:3], self._tmax_f  # out.u as floats
+        t0, t1, t2 = min(max(u0, -m0), m0), min(max(u1, -m1), m1), min(max(u2, -m2), m2)  # clamp (NaN stays NaN)
+        sat = (t0 != u0, t1 != u1, t2 != u2)
         if adapt:
-            sub.adapt(out, dt_s, sat if True in sat.tolist() else None)
-        return AttitudeCommand(torque_flu_nm=tau, torque_cmd_nm=out.u, saturated=sat, attitude=out)
+            sub.adapt(out, dt_s, sat if True in sat else None)
+        c = _new(AttitudeCommand)  # AttitudeCommand(...) without the frozen per-field __setattr__
+        c.__dict__.update(torque_flu_nm=np.array((t0, t1, t2)), torque_cmd_nm=out.u, saturated=np.array(sat), attitude=out)
+        return c
 
     def snapshot(self) -> NeuralFxSMCState:
         return self.subsystem.snapshot()

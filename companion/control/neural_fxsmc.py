@@ -373,7 +373,7 @@ class NeuralFxSMC:
         last ``dt_s`` (the loop's rarely changes). Row 3 of G^T is written by :meth:`adapt`."""
         if dt_s != self._upd_dt:
             self._upd_dt, self._upd = dt_s, {}
-        key = None if hold is None else tuple(bool(h) for h in (hold.tolist() if type(hold) is np.ndarray else hold))
+        key = None if hold is None else tuple(bool(h) for h in hold)
         u = self._upd.get(key)
         if u is None:
             gd = dt_s * (~np.zeros(3, dtype=bool) if key is None else ~np.asarray(key, dtype=bool))

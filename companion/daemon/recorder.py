@@ -168,8 +168,7 @@ class Recorder(FileEvents):
             self.stats.queue_full += 1
             return False
         q.append((topic, t, obj))
-        # set only when clear (Event.set takes a lock and notifies, ~2-4 us): the writer clears the
-        # event before it takes the queue (`_take_batch`), so an item appended while it is set is taken
+        # set only when clear (Event.set locks, ~2-4 us): the writer clears it before taking the queue
         if (topic == "/loop" or len(q) >= WAKE_AT) and not self._wake.is_set():
             self._wake.set()
         return True

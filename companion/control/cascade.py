@@ -43,7 +43,7 @@ import numpy as np
 from companion.control.accel_feedback import VelocityDerivative
 from companion.control.elementwise import SCALAR, as_floats
 from companion.control.params import ControllerConfig
-from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState
+from companion.control.neural_fxsmc import NeuralFxSMC, NeuralFxSMCOutput, NeuralFxSMCState, lazy_view
 
 THRUST_UNIT_LABEL = {"newton": "N", "normalized": "normalized"}
 _HOLD_ALL = (True, True, True)  # hold patterns as tuples: NeuralFxSMC.adapt caches its gains by them
@@ -101,12 +101,7 @@ class AttitudeTarget:
     def __getattr__(self, name: str):
         # `PositionCascade.step_flat` leaves q_enu_flu_d and u_p_limited (views of its one output
         # array, which the daemon's loop does not read) to their first use: made then, once
-        i = _LAZY.get(name)
-        d = self.__dict__
-        if i is None or "_buf" not in d:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        v = d[name] = d["_buf"][i]
-        return v
+        return lazy_view(self, name, _LAZY)
 
     @property
     def euler_d_rad(self) -> np.ndarray:

@@ -83,15 +83,21 @@ class NeuralFxSMCOutput:
     def __getattr__(self, name: str):
         # `NeuralFxSMC.evaluate9` leaves u, k4 and xi (views of its one output array, which
         # the daemon's loop does not read) to their first use: made then, once
-        i = _LAZY.get(name)
-        d = self.__dict__
-        if i is None or "_buf" not in d:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        v = d[name] = d["_buf"][i]
-        return v
+        return lazy_view(self, name, _LAZY)
 
 
 _LAZY = {"u": slice(0, 3), "xi": slice(9, 12), "k4": slice(12, 15)}  # NeuralFxSMCOutput's views made on first use
+
+
+def lazy_view(obj, name: str, views: dict):
+    """``obj.name`` made on first use: the slice ``views[name]`` of ``obj``'s one output array
+    (``_buf``), stored so it is made once; AttributeError for any other missing name."""
+    i = views.get(name)
+    d = obj.__dict__
+    if i is None or "_buf" not in d:
+        raise AttributeError(f"{type(obj).__name__!r} object has no attribute {name!r}")
+    v = d[name] = d["_buf"][i]
+    return v
 
 
 @dataclass(frozen=True)

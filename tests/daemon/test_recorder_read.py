@@ -17,6 +17,7 @@ from mcap.records import Channel, Chunk, Header, Message, Schema
 
 from companion.daemon.mcap_read import MAGIC, McapReadError
 from companion.daemon.recorder import Recorder, read_mcap
+from tests.daemon.mcap_blob import chunk_spans
 
 
 def _recorded(tmp_path, n=300, compression="zstd", name="rec"):
@@ -101,13 +102,7 @@ def test_a_damaged_chunk_is_named_and_the_rest_is_read(tmp_path):
     blob = bytearray(path.read_bytes())
     good = read_mcap(path)
     # the second chunk: flip a byte in the middle of its compressed data
-    chunks = []
-    pos = 8
-    while blob[pos] != 0x0F:
-        length = struct.unpack_from("<Q", blob, pos + 1)[0]
-        if blob[pos] == 0x06:
-            chunks.append((pos, length))
-        pos += 9 + length
+    chunks = chunk_spans(blob)
     assert len(chunks) >= 4
     off, length = chunks[1]
     blob[off + 9 + length // 2] ^= 0x40
@@ -252,12 +247,7 @@ def test_after_a_damaged_chunk_the_vo_clock_is_unknown_never_wrong(tmp_path):
     blob = bytearray(path.read_bytes())
     good = read_mcap(path, strict=True)
     assert [m["clock"]["offset_s"] for _, m in good.messages["/vo"]] == [s["clock"]["offset_s"] for s in offered]
-    chunks, pos = [], 8
-    while blob[pos] != 0x0F:
-        length = struct.unpack_from("<Q", blob, pos + 1)[0]
-        if blob[pos] == 0x06:
-            chunks.append((pos, length))
-        pos += 9 + length
+    chunks = chunk_spans(blob)
     assert len(chunks) >= 6
     off, length = chunks[2]
     blob[off + 9 + length // 2] ^= 0x40

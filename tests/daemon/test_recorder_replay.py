@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import struct
 import subprocess
 import sys
 
@@ -18,6 +17,7 @@ from companion.daemon.link import Link, VehicleState
 from companion.daemon.vo_sources import VoPose
 from companion.procs import REPO, free_udp_port
 from companion.replay import replay
+from tests.daemon.mcap_blob import chunk_spans
 from tests.daemon.test_loop_config import SITL
 
 
@@ -51,12 +51,7 @@ def _shadow_recording(tmp_path, loops=600):
 
 def _damage_middle_chunk(path) -> int:
     blob = bytearray(open(path, "rb").read())
-    chunks, pos = [], 8
-    while blob[pos] != 0x0F:
-        length = struct.unpack_from("<Q", blob, pos + 1)[0]
-        if blob[pos] == 0x06:
-            chunks.append((pos, length))
-        pos += 9 + length
+    chunks = chunk_spans(blob)
     assert len(chunks) >= 5, len(chunks)
     off, length = chunks[len(chunks) // 2]
     blob[off + 9 + length - 40] ^= 0x10
